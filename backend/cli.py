@@ -155,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from backend.devices.commands import add_device_commands   # record, fake-device (live Xsens devices)
     add_device_commands(sub)
+    from backend.service_commands import add_service_commands   # serve, worker, create-user
+    add_service_commands(sub)
     return p
 
 

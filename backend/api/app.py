@@ -1,0 +1,125 @@
+"""The app factory: ``create_app(settings, queue)`` → FastAPI app with every router under ``/api``."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from backend.api.ratelimit import LoginLimiter
+from backend.api.routers import audit, auth, patients, sessions
+from backend.db.engine import session_factory
+from backend.settings import Settings
+
+log = logging.getLogger("genulab.api")
+FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
+
+
+class _BodyTooLarge(Exception):
+    pass
+
+
+class UploadLimit:
+    """ASGI middleware: refuse request bodies over the limit with 413 — up front from Content-Length, or
+    while streaming (chunked uploads) — before they fill the disk."""
+
+    def __init__(self, app, limit_bytes: int) -> None:
+        self.app, self.limit = app, limit_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > self.limit:
+            return await self._refuse(send)
+        seen, started = 0, False
+
+        async def limited_receive():
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.limit:
+                    raise _BodyTooLarge
+            return message
+
+        async def tracking_send(message):
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except _BodyTooLarge:
+            if not started:
+                await self._refuse(send)
+
+    async def _refuse(self, send):
+        mb = self.limit / (1024 * 1024)
+        body = json.dumps({"detail": f"upload too large: the limit is {mb:g} MB (GENULAB_UPLOAD_LIMIT_MB)"}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body", "query", "path", "form"))
+        parts.append(f"{loc or 'request'}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts)
+
+
+def create_app(settings: Settings, queue) -> FastAPI:
+    from estimator import __version__
+
+    app = FastAPI(title="genulab", version=__version__, docs_url="/docs", redoc_url=None,
+                  openapi_url="/openapi.json",
+                  description="Knee kinematics from two IMUs. Angles in degrees, time in seconds; flexion +, "
+                              "varus +, internal rotation + on both legs (Grood & Suntay).")
+    app.state.settings = settings
+    app.state.db_factory = session_factory(settings.resolved_database_url)
+    app.state.queue = queue
+    redis_url = settings.queue_url if settings.queue_url and settings.queue_url.startswith("redis") else None
+    app.state.login_limiter = LoginLimiter(settings.login_failures_per_minute, redis_url)
+
+    for module in (auth, patients, sessions, audit):
+        app.include_router(module.router, prefix="/api")
+
+    @app.get("/api/health", tags=["health"])
+    def health() -> dict:
+        return {"status": "ok", "version": __version__}
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        # one readable line naming the field, plus the structured list for programs
+        return JSONResponse(status_code=422, content={"detail": _validation_message(exc),
+                                                      "errors": json.loads(json.dumps(exc.errors(), default=str))})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
+                            headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception):
+        log.exception("internal error on %s %s", request.method, request.url.path)
+        return JSONResponse(status_code=500, content={"detail": "internal error; it has been logged"})
+
+    if (FRONTEND_DIR / "index.html").exists():
+        from fastapi.staticfiles import StaticFiles
+        app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
+    else:
+        @app.get("/", include_in_schema=False)
+        def root() -> dict:
+            return {"genulab": __version__, "api": "/api", "docs": "/docs"}
+
+    app.add_middleware(UploadLimit, limit_bytes=settings.upload_limit_bytes)
+    return app

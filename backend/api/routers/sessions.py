@@ -1,0 +1,133 @@
+"""One recording session: metadata and analysis status, angles (JSON, CSV), soft delete, re-analysis."""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+
+from fastapi import APIRouter, HTTPException, Request, Response
+from sqlalchemy import select
+
+from backend.api.deps import CurrentUser, DbDep, SettingsDep, client_address
+from backend.api.schemas import AnalysisOut, AnglesOut, FileOut, SessionCreated, SessionOut
+from backend.db.models import Analysis, RecordingSession, utcnow
+from backend.formats.angles_csv import ANGLE_COLUMNS, write_angles_csv
+from backend.services import audit
+from backend.services.sessions import decode_result, request_reanalysis
+
+router = APIRouter(tags=["sessions"])
+log = logging.getLogger("genulab.api")
+
+
+def get_session_or_404(db, user, session_id: int) -> RecordingSession:
+    sess = db.scalar(select(RecordingSession).where(RecordingSession.id == session_id,
+                                                    RecordingSession.clinic_id == user.clinic_id,
+                                                    RecordingSession.deleted_at.is_(None)))
+    if sess is None:
+        raise HTTPException(404, f"no session {session_id}")
+    return sess
+
+
+def analysis_out(a: Analysis) -> AnalysisOut:
+    return AnalysisOut(id=a.id, status=a.status, stage=a.stage, progress_pct=a.progress_pct,
+                       estimator_version=a.estimator_version, requested_at=a.requested_at,
+                       started_at=a.started_at, finished_at=a.finished_at, attempts=a.attempts,
+                       warnings=list(a.warnings or []), error_message=a.error_message)
+
+
+def session_out(db, sess: RecordingSession) -> SessionOut:
+    newest = db.scalar(select(Analysis).where(Analysis.session_id == sess.id).order_by(Analysis.id.desc())
+                       .limit(1))
+    result = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
+    return SessionOut(
+        id=sess.id, patient_id=sess.patient_id, format=sess.format, side=sess.side, task=sess.task,
+        thigh_id=sess.thigh_id, shank_id=sess.shank_id, sampling_rate_hz=sess.sampling_rate_hz,
+        duration_s=sess.duration_s, n_samples=sess.n_samples, recorded_at=sess.recorded_at,
+        uploaded_at=sess.uploaded_at, source=sess.source, parse_warnings=list(sess.parse_warnings or []),
+        files=[FileOut(filename=f.filename, size_bytes=f.size_bytes, sha256=f.sha256) for f in sess.files],
+        status=newest.status, progress_pct=newest.progress_pct, analysis=analysis_out(newest),
+        result=analysis_out(result) if result else None,
+        warnings=list(result.warnings or []) if result else [],
+        quality=result.quality if result else None)
+
+
+def _result_or_409(db, sess: RecordingSession) -> tuple[Analysis, dict]:
+    if not sess.current_analysis_id:
+        newest = db.scalar(select(Analysis).where(Analysis.session_id == sess.id).order_by(Analysis.id.desc())
+                           .limit(1))
+        if newest is not None and newest.status == "failed":
+            raise HTTPException(409, f"the analysis failed: {newest.error_message}")
+        raise HTTPException(409, "the analysis is not done yet")
+    a = db.get(Analysis, sess.current_analysis_id)
+    return a, decode_result(a.result_npz)
+
+
+@router.get("/sessions/{session_id}", response_model=SessionOut)
+def get_session(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> SessionOut:
+    sess = get_session_or_404(db, user, session_id)
+    out = session_out(db, sess)
+    audit.record(db, user, "session_viewed", patient_id=sess.patient_id, session_id=sess.id,
+                 client=client_address(request))
+    db.commit()
+    return out
+
+
+@router.get("/sessions/{session_id}/angles", response_model=AnglesOut,
+            responses={409: {"description": "no finished analysis yet"}})
+def get_angles(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> AnglesOut:
+    sess = get_session_or_404(db, user, session_id)
+    a, arrays = _result_or_409(db, sess)
+    audit.record(db, user, "angles_viewed", patient_id=sess.patient_id, session_id=sess.id,
+                 client=client_address(request))
+    db.commit()
+    return AnglesOut(session_id=sess.id, analysis_id=a.id, estimator_version=a.estimator_version,
+                     side=sess.side, **{c: arrays[c].tolist() for c in ANGLE_COLUMNS})
+
+
+@router.get("/sessions/{session_id}/angles.csv", response_class=Response,
+            responses={200: {"content": {"text/csv": {}}}, 409: {"description": "no finished analysis yet"}})
+def get_angles_csv(session_id: int, request: Request, user: CurrentUser, db: DbDep,
+                   settings: SettingsDep) -> Response:
+    sess = get_session_or_404(db, user, session_id)
+    a, arrays = _result_or_409(db, sess)
+    # the CLI's writer, so the file is byte-identical to `genulab analyze --out`
+    with tempfile.TemporaryDirectory(dir=settings.ensure_data_dir() / "tmp") as d:
+        path = Path(d) / "angles.csv"
+        write_angles_csv(path, arrays)
+        body = path.read_bytes()
+    audit.record(db, user, "angles_downloaded", patient_id=sess.patient_id, session_id=sess.id,
+                 client=client_address(request))
+    db.commit()
+    filename = f"session-{sess.id}-{sess.side}-{sess.task}-angles.csv"
+    return Response(body, media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+
+
+@router.delete("/sessions/{session_id}", status_code=204)
+def delete_session(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> Response:
+    sess = get_session_or_404(db, user, session_id)
+    sess.deleted_at, sess.deleted_by = utcnow(), user.id   # soft: the raw bytes and results stay
+    audit.record(db, user, "session_deleted", patient_id=sess.patient_id, session_id=sess.id,
+                 client=client_address(request))
+    db.commit()
+    return Response(status_code=204)
+
+
+@router.post("/sessions/{session_id}/reanalyze", response_model=SessionCreated, status_code=202)
+def reanalyze(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> SessionCreated:
+    """Analyse again (e.g. after an estimator upgrade); the current result is served until the new one is done."""
+    sess = get_session_or_404(db, user, session_id)
+    busy = db.scalar(select(Analysis).where(Analysis.session_id == sess.id,
+                                            Analysis.status.in_(("queued", "running"))).limit(1))
+    if busy is not None:
+        raise HTTPException(409, f"an analysis of this session is already {busy.status}")
+    a = request_reanalysis(db, sess.id)
+    audit.record(db, user, "reanalysis_requested", patient_id=sess.patient_id, session_id=sess.id,
+                 client=client_address(request))
+    db.commit()
+    try:
+        request.app.state.queue.enqueue_analysis(a.id)
+    except Exception:
+        log.warning("could not enqueue analysis %s", a.id, exc_info=True)
+    return SessionCreated(id=sess.id, patient_id=sess.patient_id, analysis_id=a.id, status="queued", warnings=[])

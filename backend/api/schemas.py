@@ -1,0 +1,148 @@
+"""Request and response bodies (JSON).  Angles in degrees, time in seconds; signs: docs/method.md."""
+
+from __future__ import annotations
+
+from datetime import date, datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Side = Literal["right", "left"]
+Task = Literal["lunge", "squat", "gait", "other"]
+Status = Literal["queued", "running", "done", "failed"]
+
+
+class LoginIn(BaseModel):
+    email: str = Field(min_length=3, max_length=320)
+    password: str = Field(min_length=1, max_length=1000)
+
+
+class PasswordChangeIn(BaseModel):
+    current_password: str = Field(min_length=1, max_length=1000)
+    new_password: str = Field(min_length=8, max_length=1000)
+
+
+class ClinicOut(BaseModel):
+    id: int
+    name: str
+
+
+class UserOut(BaseModel):
+    id: int
+    email: str
+    role: str
+    full_name: str
+    clinic: ClinicOut
+
+
+class PatientIn(BaseModel):
+    display_name: str = Field(min_length=1, max_length=200, description="name as the clinic writes it")
+    external_id: str | None = Field(None, max_length=100, description="the clinic's record number")
+    date_of_birth: date | None = None
+    notes: str = Field("", max_length=5000)
+
+
+class AnalysisOut(BaseModel):
+    id: int
+    status: Status
+    stage: str
+    progress_pct: float
+    estimator_version: str | None
+    requested_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    attempts: int
+    warnings: list[str]
+    error_message: str | None
+
+
+class FileOut(BaseModel):
+    filename: str
+    size_bytes: int
+    sha256: str
+
+
+class SessionOut(BaseModel):
+    id: int
+    patient_id: int
+    format: str
+    side: Side
+    task: Task
+    thigh_id: str | None
+    shank_id: str | None
+    sampling_rate_hz: float
+    duration_s: float
+    n_samples: int
+    recorded_at: datetime | None
+    uploaded_at: datetime
+    source: str
+    parse_warnings: list[str]
+    files: list[FileOut]
+    status: Status = Field(description="status of the newest analysis")
+    progress_pct: float
+    analysis: AnalysisOut = Field(description="the newest analysis (may be a re-run in progress)")
+    result: AnalysisOut | None = Field(description="the analysis whose angles are served (newest done one)")
+    warnings: list[str] = Field(description="warnings of the served result, in plain words")
+    quality: dict | None = None
+
+
+class SessionBrief(BaseModel):
+    id: int
+    side: Side
+    task: Task
+    format: str
+    recorded_at: datetime | None
+    uploaded_at: datetime
+    duration_s: float
+    status: Status
+    progress_pct: float
+
+
+class PatientOut(BaseModel):
+    id: int
+    display_name: str
+    pseudonym: str
+    external_id: str | None
+    date_of_birth: date | None
+    notes: str
+    created_at: datetime
+    session_count: int
+    last_session_at: datetime | None
+
+
+class PatientDetail(PatientOut):
+    sessions: list[SessionBrief]
+
+
+class SessionCreated(BaseModel):
+    id: int
+    patient_id: int
+    analysis_id: int
+    status: Status
+    warnings: list[str]
+
+
+class AnglesOut(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"description": "one value per input sample; degrees"})
+    session_id: int
+    analysis_id: int
+    estimator_version: str | None
+    side: Side
+    time_s: list[float]
+    flexion_deg: list[float]
+    flexion_sd_deg: list[float]
+    varus_deg: list[float]
+    varus_sd_deg: list[float]
+    internal_rotation_deg: list[float]
+    internal_rotation_sd_deg: list[float]
+
+
+class AuditOut(BaseModel):
+    id: int
+    at: datetime
+    user_id: int | None
+    action: str
+    patient_id: int | None
+    session_id: int | None
+    client: str | None
+    detail: dict

@@ -1,0 +1,163 @@
+"""The clinic's data model.
+
+Every row that belongs to a clinic carries ``clinic_id`` so that each query can be scoped to the user's
+clinic with one filter (another clinic's ids then simply do not exist: 404).  Raw upload bytes are kept
+verbatim in ``upload_file.content`` (deferred, so listing sessions never loads them).  An analysis is a
+separate row per run: re-running keeps the previous result as the session's ``current_analysis`` until
+the new one is done.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text
+from sqlalchemy.types import TypeDecorator
+from sqlalchemy.orm import DeclarativeBase, Mapped, deferred, mapped_column, relationship
+
+ROLES = ("clinician", "admin")
+SIDES = ("right", "left")
+TASKS = ("lunge", "squat", "gait", "other")
+STATUSES = ("queued", "running", "done", "failed")
+
+
+def utcnow() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class UTC(TypeDecorator):
+    """Timezone-aware UTC datetimes on every backend (SQLite stores naive ones; UTC is re-attached)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=timezone.utc)
+        return value.astimezone(timezone.utc) if value is not None else None
+
+    def process_result_value(self, value, dialect):
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=timezone.utc)
+        return value
+
+
+class Clinic(Base):
+    __tablename__ = "clinic"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    created_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+
+
+class User(Base):
+    __tablename__ = "user_account"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    clinic_id: Mapped[int] = mapped_column(ForeignKey("clinic.id"), index=True)
+    email: Mapped[str] = mapped_column(String(320), unique=True)   # stored lower-case
+    password_hash: Mapped[str] = mapped_column(String(200))
+    role: Mapped[str] = mapped_column(String(20), default="clinician")
+    full_name: Mapped[str] = mapped_column(String(200), default="")
+    is_active: Mapped[bool] = mapped_column(default=True)
+    created_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    password_changed_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    clinic: Mapped[Clinic] = relationship(lazy="joined")
+
+
+class LoginSession(Base):
+    """A logged-in browser.  Only the SHA-256 of the cookie's token is stored."""
+    __tablename__ = "login_session"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("user_account.id", ondelete="CASCADE"), index=True)
+    created_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(UTC)
+    user: Mapped[User] = relationship(lazy="joined")
+
+
+class Patient(Base):
+    __tablename__ = "patient"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    clinic_id: Mapped[int] = mapped_column(ForeignKey("clinic.id"), index=True)
+    display_name: Mapped[str] = mapped_column(String(200))
+    pseudonym: Mapped[str] = mapped_column(String(64))             # shown when names must be left out
+    external_id: Mapped[str | None] = mapped_column(String(100))   # the clinic's own record number
+    date_of_birth: Mapped[str | None] = mapped_column(String(10))  # ISO date, optional
+    notes: Mapped[str] = mapped_column(Text, default="")
+    created_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
+
+
+class RecordingSession(Base):
+    __tablename__ = "recording_session"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    clinic_id: Mapped[int] = mapped_column(ForeignKey("clinic.id"), index=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patient.id"), index=True)
+    format: Mapped[str] = mapped_column(String(20))                 # csv | xsens-txt | xsens-dot | mtb
+    side: Mapped[str] = mapped_column(String(5))
+    task: Mapped[str] = mapped_column(String(10))
+    thigh_id: Mapped[str | None] = mapped_column(String(40))
+    shank_id: Mapped[str | None] = mapped_column(String(40))
+    sampling_rate_hz: Mapped[float] = mapped_column(Float)
+    duration_s: Mapped[float] = mapped_column(Float)
+    n_samples: Mapped[int] = mapped_column(Integer)
+    recorded_at: Mapped[datetime | None] = mapped_column(UTC)
+    uploaded_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    uploaded_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
+    source: Mapped[str] = mapped_column(String(500), default="")
+    parse_warnings: Mapped[list] = mapped_column(JSON, default=list)
+    deleted_at: Mapped[datetime | None] = mapped_column(UTC)
+    deleted_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
+    current_analysis_id: Mapped[int | None] = mapped_column(
+        ForeignKey("analysis.id", use_alter=True, name="fk_session_current_analysis"))
+    files: Mapped[list["UploadFile"]] = relationship(order_by="UploadFile.position", lazy="selectin")
+
+
+class UploadFile(Base):
+    __tablename__ = "upload_file"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("recording_session.id"), index=True)
+    position: Mapped[int] = mapped_column(Integer)
+    filename: Mapped[str] = mapped_column(String(255))
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    sha256: Mapped[str] = mapped_column(String(64))
+    content: Mapped[bytes] = deferred(mapped_column(LargeBinary))
+
+
+class Analysis(Base):
+    __tablename__ = "analysis"
+    __table_args__ = (Index("ix_analysis_status_heartbeat", "status", "heartbeat_at"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("recording_session.id"), index=True)
+    status: Mapped[str] = mapped_column(String(10), default="queued")
+    stage: Mapped[str] = mapped_column(String(40), default="queued")
+    progress_pct: Mapped[float] = mapped_column(Float, default=0.0)
+    estimator_version: Mapped[str | None] = mapped_column(String(40))
+    requested_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    enqueued_at: Mapped[datetime | None] = mapped_column(UTC)
+    started_at: Mapped[datetime | None] = mapped_column(UTC)
+    finished_at: Mapped[datetime | None] = mapped_column(UTC)
+    heartbeat_at: Mapped[datetime | None] = mapped_column(UTC)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    worker: Mapped[str | None] = mapped_column(String(200))
+    error_message: Mapped[str | None] = mapped_column(Text)
+    warnings: Mapped[list] = mapped_column(JSON, default=list)
+    quality: Mapped[dict | None] = mapped_column(JSON)
+    result_npz: Mapped[bytes | None] = deferred(mapped_column(LargeBinary))
+
+
+class AuditEvent(Base):
+    """Who saw or changed which patient's data, when.  Append-only."""
+    __tablename__ = "audit_event"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[datetime] = mapped_column(UTC, default=utcnow, index=True)
+    clinic_id: Mapped[int | None] = mapped_column(ForeignKey("clinic.id"), index=True)
+    user_id: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
+    action: Mapped[str] = mapped_column(String(40))
+    patient_id: Mapped[int | None] = mapped_column(ForeignKey("patient.id"), index=True)
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("recording_session.id"))
+    client: Mapped[str | None] = mapped_column(String(100))
+    detail: Mapped[dict] = mapped_column(JSON, default=dict)

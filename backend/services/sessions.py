@@ -1,0 +1,308 @@
+"""Recording sessions: store an upload, run its analysis, recover analyses lost with a crashed worker.
+
+The raw upload bytes are stored verbatim and never altered; the analysis re-reads them (the worker may be
+another machine).  Results are an ``.npz`` of float64 arrays (the same numbers the CLI writes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import logging
+import os
+import re
+import shutil
+import socket
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.db.models import Analysis, RecordingSession, UploadFile, utcnow
+from backend.formats.angles_csv import ANGLE_COLUMNS
+from backend.formats.errors import FormatError
+from estimator.recording import Recording, RecordingError
+
+log = logging.getLogger("genulab.jobs")
+
+# CLI flag names in reader messages → the API's form field names
+_FLAG_TO_FIELD = {"--thigh-id": "thigh_id", "--shank-id": "shank_id", "--rate": "rate_hz",
+                  "--thigh": "thigh_id", "--shank": "shank_id"}
+
+
+class UploadRejected(ValueError):
+    """The upload cannot become a session; the message names the file, line or field."""
+
+
+@dataclass(frozen=True)
+class StagedFile:
+    filename: str        # the name the client gave (sanitised to a base name)
+    path: Path           # where the bytes are on disk now
+
+
+def safe_filename(name: str | None, position: int) -> str:
+    base = os.path.basename((name or "").replace("\\", "/")).strip()
+    base = re.sub(r"[^\w.\- ()+]", "_", base)[:200].lstrip(".")
+    return base or f"upload-{position + 1}"
+
+
+def _api_message(exc: Exception, staging_dirs: set[str]) -> str:
+    text = str(exc)
+    for d in staging_dirs:           # name the file as the client named it, not where it was staged
+        text = text.replace(d + os.sep, "")
+    for flag, field in _FLAG_TO_FIELD.items():
+        text = re.sub(re.escape(flag) + r"(?![\w-])", field, text)
+    return text
+
+
+def parse_staged(files: Sequence[StagedFile], *, thigh_id: str | None = None,
+                 shank_id: str | None = None) -> tuple[str, Recording]:
+    """(format, Recording) of staged upload files; :class:`UploadRejected` with the reader's message."""
+    from backend.formats.detect import read_recording, sniff
+
+    if not files:
+        raise UploadRejected("files: no file uploaded")
+    staging_dirs = {str(f.path.parent) for f in files}
+    try:
+        fmt = sniff(files[0].path)
+        # device ids pick the sensors in per-sensor formats; for an open CSV they are only labels
+        pairing = ({"thigh_id": thigh_id or None, "shank_id": shank_id or None} if fmt != "csv" else {})
+        recording = read_recording([f.path for f in files], fmt="auto", **pairing)
+    except (FormatError, RecordingError) as exc:
+        raise UploadRejected(_api_message(exc, staging_dirs)) from None
+    return fmt, recording
+
+
+def stage_bytes(tmp_root: Path, named_contents: Sequence[tuple[str, bytes]]) -> tuple[Path, list[StagedFile]]:
+    """Write ``(filename, bytes)`` into a fresh directory (the readers take paths; names matter for sniffing)."""
+    tmp_root.mkdir(parents=True, exist_ok=True)
+    d = Path(tempfile.mkdtemp(prefix="staged-", dir=tmp_root))
+    staged, used = [], set()
+    for i, (name, content) in enumerate(named_contents):
+        fname = safe_filename(name, i)
+        if fname in used:
+            fname = f"{i + 1}-{fname}"
+        used.add(fname)
+        p = d / fname
+        p.write_bytes(content)
+        staged.append(StagedFile(fname, p))
+    return d, staged
+
+
+def create_session(db: Session, *, clinic_id: int, patient_id: int, user_id: int | None, fmt: str,
+                   recording: Recording, side: str, task: str, files: Sequence[StagedFile],
+                   thigh_id: str | None, shank_id: str | None, recorded_at: datetime | None) -> Analysis:
+    """Add the session, its verbatim files and a queued analysis to ``db`` (the caller commits, then
+    enqueues the returned analysis' id)."""
+    sess = RecordingSession(
+        clinic_id=clinic_id, patient_id=patient_id, format=fmt, side=side, task=task, thigh_id=thigh_id,
+        shank_id=shank_id, sampling_rate_hz=float(recording.rate_hz), duration_s=float(recording.duration_s),
+        n_samples=int(recording.n_samples), recorded_at=recorded_at, uploaded_by=user_id,
+        source=str(recording.source)[:500], parse_warnings=list(recording.warnings))
+    db.add(sess)
+    db.flush()
+    for i, f in enumerate(files):
+        content = f.path.read_bytes()
+        db.add(UploadFile(session_id=sess.id, position=i, filename=f.filename, size_bytes=len(content),
+                          sha256=hashlib.sha256(content).hexdigest(), content=content))
+    analysis = Analysis(session_id=sess.id, status="queued", stage="queued", enqueued_at=utcnow())
+    db.add(analysis)
+    db.flush()
+    return analysis
+
+
+def request_reanalysis(db: Session, session_id: int) -> Analysis:
+    """A new queued analysis of the session; the current result stays until the new one is done."""
+    analysis = Analysis(session_id=session_id, status="queued", stage="queued", enqueued_at=utcnow())
+    db.add(analysis)
+    db.flush()
+    return analysis
+
+
+# ---- results ------------------------------------------------------------------------------------------
+
+def encode_result(kinematics) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{c: np.asarray(getattr(kinematics, c), dtype=np.float64) for c in ANGLE_COLUMNS})
+    return buf.getvalue()
+
+
+def decode_result(blob: bytes) -> dict[str, np.ndarray]:
+    with np.load(io.BytesIO(blob)) as z:
+        return {c: z[c] for c in ANGLE_COLUMNS}
+
+
+# ---- running an analysis --------------------------------------------------------------------------------
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}:{uuid.uuid4().hex[:8]}"
+
+
+def _claim(db_factory: sessionmaker[Session], analysis_id: int, me: str) -> bool:
+    with db_factory() as db:
+        now = utcnow()
+        res = db.execute(update(Analysis).where(Analysis.id == analysis_id, Analysis.status == "queued")
+                         .values(status="running", stage="parse", progress_pct=0.0, attempts=Analysis.attempts + 1,
+                                 started_at=now, heartbeat_at=now, worker=me, error_message=None))
+        db.commit()
+        return res.rowcount == 1
+
+
+class _Heartbeat(threading.Thread):
+    """Touches ``heartbeat_at`` while the analysis runs, so a crashed worker's job can be told from a slow one."""
+
+    def __init__(self, db_factory, analysis_id: int, me: str, every_s: float) -> None:
+        super().__init__(daemon=True, name=f"heartbeat-{analysis_id}")
+        self.db_factory, self.analysis_id, self.me, self.every_s = db_factory, analysis_id, me, every_s
+        self.stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop_event.wait(self.every_s):
+            try:
+                with self.db_factory() as db:
+                    db.execute(update(Analysis).where(Analysis.id == self.analysis_id, Analysis.worker == self.me,
+                                                      Analysis.status == "running").values(heartbeat_at=utcnow()))
+                    db.commit()
+            except Exception:          # a busy database must not kill the heartbeat; try again next beat
+                log.warning("heartbeat of analysis %s failed", self.analysis_id, exc_info=True)
+
+
+def _finish(db_factory, analysis_id: int, me: str, **values) -> bool:
+    with db_factory() as db:
+        res = db.execute(update(Analysis).where(Analysis.id == analysis_id, Analysis.worker == me,
+                                                Analysis.status == "running")
+                         .values(finished_at=utcnow(), **values))
+        ok = res.rowcount == 1
+        if ok and values.get("status") == "done":
+            sess_id = db.scalar(select(Analysis.session_id).where(Analysis.id == analysis_id))
+            # the newest finished analysis becomes the session's result (an older re-run never wins)
+            db.execute(update(RecordingSession).where(
+                RecordingSession.id == sess_id,
+                (RecordingSession.current_analysis_id.is_(None)) | (RecordingSession.current_analysis_id < analysis_id))
+                .values(current_analysis_id=analysis_id))
+        db.commit()
+        return ok
+
+
+def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: Path, *,
+                 heartbeat_s: float = 2.0, me: str | None = None) -> str:
+    """Run one queued analysis to done/failed.  Returns the final status, or "skipped" when the analysis
+    was not queued (another worker has it, or it was already finished: duplicates in the queue are harmless)."""
+    me = me or worker_name()
+    if not _claim(db_factory, analysis_id, me):
+        return "skipped"
+    beat = _Heartbeat(db_factory, analysis_id, me, heartbeat_s)
+    beat.start()
+    last_report = [0.0]
+
+    def progress(stage: str, fraction: float, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - last_report[0] < 0.2:
+            return
+        last_report[0] = now
+        with db_factory() as db:
+            db.execute(update(Analysis).where(Analysis.id == analysis_id, Analysis.worker == me)
+                       .values(stage=stage[:40], progress_pct=round(100.0 * fraction, 1), heartbeat_at=utcnow()))
+            db.commit()
+
+    staged_dir = None
+    try:
+        with db_factory() as db:
+            analysis = db.get(Analysis, analysis_id)
+            sess = db.get(RecordingSession, analysis.session_id)
+            files = db.scalars(select(UploadFile).where(UploadFile.session_id == sess.id)
+                               .order_by(UploadFile.position)).all()
+            named = [(f.filename, f.content) for f in files]
+            side, thigh_id, shank_id = sess.side, sess.thigh_id, sess.shank_id
+        staged_dir, staged = stage_bytes(tmp_root, named)
+        _, recording = parse_staged(staged, thigh_id=thigh_id, shank_id=shank_id)
+        progress("parsed", 0.05, force=True)
+
+        from estimator import __version__
+        from estimator.analysis import analyze
+
+        # the estimator reports 0..1 per stage; parsing took the first 5 %, storing takes the last 2 %
+        kin = analyze(recording, side=side, progress=lambda st, fr: progress(st, 0.05 + 0.93 * fr, force=True))
+        warnings = list(dict.fromkeys(list(recording.warnings) + list(kin.quality.warnings)))
+        ok = _finish(db_factory, analysis_id, me, status="done", stage="done", progress_pct=100.0,
+                     estimator_version=__version__, result_npz=encode_result(kin),
+                     quality=_jsonable(kin.quality.to_dict()), warnings=warnings)
+        return "done" if ok else "superseded"
+    except UploadRejected as exc:
+        _finish(db_factory, analysis_id, me, status="failed", stage="failed", error_message=str(exc))
+        return "failed"
+    except Exception as exc:
+        log.exception("analysis %s failed", analysis_id)
+        _finish(db_factory, analysis_id, me, status="failed", stage="failed",
+                error_message=f"the analysis stopped with an internal error ({type(exc).__name__}: {exc})")
+        return "failed"
+    finally:
+        beat.stop_event.set()
+        if staged_dir is not None:
+            shutil.rmtree(staged_dir, ignore_errors=True)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+# ---- recovery -------------------------------------------------------------------------------------------
+
+def recover_lost_analyses(db_factory: sessionmaker[Session], *, stale_after_s: float, max_attempts: int,
+                          enqueue: Callable[[int], None]) -> dict[str, list[int]]:
+    """Analyses whose worker died: running with a heartbeat older than ``stale_after_s`` are re-queued
+    (or failed with the reason after ``max_attempts``); queued ones not picked up for 5× that long are
+    enqueued again (a lost queue message; duplicates are harmless, see :func:`run_analysis`)."""
+    out: dict[str, list[int]] = {"requeued": [], "failed": [], "reenqueued": []}
+    now = utcnow()
+    cutoff = now - timedelta(seconds=stale_after_s)
+    with db_factory() as db:
+        lost = db.execute(select(Analysis.id, Analysis.attempts, Analysis.heartbeat_at)
+                          .where(Analysis.status == "running", Analysis.heartbeat_at < cutoff)).all()
+        for aid, attempts, beat in lost:
+            where = (Analysis.id == aid, Analysis.status == "running", Analysis.heartbeat_at < cutoff)
+            if attempts >= max_attempts:
+                msg = (f"the analysis was interrupted {attempts} times (its worker stopped or crashed; last sign "
+                       f"of life {beat:%Y-%m-%d %H:%M:%S} UTC); not retried again")
+                res = db.execute(update(Analysis).where(*where).values(status="failed", stage="failed",
+                                                                       error_message=msg, finished_at=now))
+                if res.rowcount:
+                    out["failed"].append(aid)
+            else:
+                res = db.execute(update(Analysis).where(*where).values(
+                    status="queued", stage="re-queued after a worker stopped", worker=None, progress_pct=0.0,
+                    enqueued_at=now))
+                if res.rowcount:
+                    out["requeued"].append(aid)
+        forgotten = db.scalars(select(Analysis.id).where(
+            Analysis.status == "queued", Analysis.enqueued_at < now - timedelta(seconds=5 * stale_after_s))).all()
+        for aid in forgotten:
+            res = db.execute(update(Analysis).where(Analysis.id == aid, Analysis.status == "queued")
+                             .values(enqueued_at=now))
+            if res.rowcount:
+                out["reenqueued"].append(aid)
+        db.commit()
+    for aid in out["requeued"] + out["reenqueued"]:
+        enqueue(aid)
+    if any(out.values()):
+        log.warning("recovered analyses: %s", out)
+    return out

@@ -1,0 +1,91 @@
+"""The service's settings: one pydantic-settings class, read from ``GENULAB_*`` environment variables.
+
+Embedded default (one clinic PC): everything lives in ``data_dir`` — the SQLite database (WAL), the Huey
+queue (SQLite), the generated secret key.  Scale-out (a hospital): ``GENULAB_DATABASE_URL`` names a
+PostgreSQL database (``postgresql+psycopg://…``) and ``GENULAB_QUEUE_URL`` a Redis server
+(``redis://…``); every API and worker process then gets the same two variables (docker/compose.yaml).
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from functools import cached_property
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _default_data_dir() -> Path:
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
+    return Path(base) / "genulab"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="GENULAB_", extra="ignore")
+
+    data_dir: Path = Field(default_factory=_default_data_dir,
+                           description="where the embedded database, queue, secret key and temp files live")
+    database_url: str | None = Field(None, description="SQLAlchemy URL; default: SQLite file in data_dir")
+    queue_url: str | None = Field(None, description="redis://… selects Huey on Redis; default: Huey on "
+                                                    "SQLite in data_dir")
+    upload_limit_mb: float = Field(200.0, gt=0, description="largest accepted upload (all files together)")
+    secret_key: str | None = Field(None, description="signs CSRF tokens; default: generated once and stored "
+                                                     "in data_dir/secret_key")
+    demo: bool = Field(True, description="first start of an empty database creates a demo clinic")
+    embedded_workers: int = Field(1, ge=0, description="analysis threads inside `genulab serve`")
+    job_heartbeat_s: float = Field(2.0, gt=0, description="a running job touches its row this often")
+    job_stale_after_s: float = Field(30.0, gt=0, description="a running job whose heartbeat is older is "
+                                                             "considered lost (worker crashed)")
+    job_max_attempts: int = Field(3, ge=1, description="lost jobs are re-run until this many attempts")
+    login_failures_per_minute: int = Field(5, ge=1, description="failed logins per e-mail (and 4× per "
+                                                                "client address) before 429")
+    session_hours: float = Field(12.0, gt=0, description="login lifetime")
+    cookie_secure: bool = Field(False, description="set the Secure flag on cookies (behind HTTPS)")
+    live_ports: str = Field("/dev/ttyUSB*,/dev/ttyACM*", description="serial ports offered for live "
+                                                                     "recording (comma-separated globs)")
+
+    @field_validator("data_dir")
+    @classmethod
+    def _absolute(cls, v: Path) -> Path:
+        return v.expanduser().resolve()
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{self.data_dir / 'genulab.db'}"
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.resolved_database_url.startswith("sqlite")
+
+    @property
+    def upload_limit_bytes(self) -> int:
+        return int(self.upload_limit_mb * 1024 * 1024)
+
+    @cached_property
+    def resolved_secret_key(self) -> str:
+        """The configured key, else the one stored in ``data_dir/secret_key`` (created on first use)."""
+        if self.secret_key:
+            return self.secret_key
+        path = self.data_dir / "secret_key"
+        if not path.exists():
+            self.ensure_data_dir()
+            key = secrets.token_urlsafe(48)
+            # O_EXCL: two processes starting at once agree on one key
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+                with os.fdopen(fd, "w") as fh:
+                    fh.write(key)
+            except FileExistsError:
+                pass
+        return path.read_text().strip()
+
+    def ensure_data_dir(self) -> Path:
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        (self.data_dir / "tmp").mkdir(exist_ok=True)
+        return self.data_dir
+
+
+def get_settings() -> Settings:
+    return Settings()
