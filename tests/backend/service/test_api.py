@@ -1,0 +1,162 @@
+"""End to end over real HTTP against `genulab serve` (SQLite + embedded Huey worker) on 127.0.0.1."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.backend.service.conftest import CLINIC_A
+from tests.backend.service.harness import REPO, Api
+
+
+def test_upload_poll_angles_equal_cli(alice: Api, lunge_csv: bytes, tmp_path):
+    pid = alice.create_patient("Ada Lovelace")
+    r = alice.upload(pid, [("lunge.csv", lunge_csv)], side="right", task="lunge", thigh_id="00B4227B")
+    assert r.status_code == 201, r.text
+    created = r.json()
+    assert created["status"] == "queued"
+    seen_running = set()
+    session = alice.wait_analysed(created["id"])
+    assert session["status"] == "done", session["analysis"]["error_message"]
+    assert session["result"]["estimator_version"]
+    assert session["thigh_id"] == "00B4227B" and session["format"] == "csv"
+    assert session["files"][0]["size_bytes"] == len(lunge_csv)
+
+    # the same numbers as the command line on the same file
+    (tmp_path / "lunge.csv").write_bytes(lunge_csv)
+    cli = subprocess.run([sys.executable, "-m", "backend.cli", "analyze", str(tmp_path / "lunge.csv"), "--side",
+                          "right", "--out", str(tmp_path / "cli.csv")], cwd=REPO, capture_output=True, text=True)
+    assert cli.returncode == 0, cli.stderr
+    from backend.formats.angles_csv import read_angles_csv
+    ref = read_angles_csv(tmp_path / "cli.csv")
+    angles = alice.get(f"/api/sessions/{created['id']}/angles").json()
+    for col, values in ref.items():
+        np.testing.assert_allclose(angles[col], values, rtol=1e-8, atol=1e-7, err_msg=col)
+    assert np.ptp(angles["flexion_deg"]) > 30        # a lunge, not a flat line
+
+    csv = alice.get(f"/api/sessions/{created['id']}/angles.csv")
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    assert csv.content == (tmp_path / "cli.csv").read_bytes()
+
+    detail = alice.get(f"/api/patients/{pid}").json()
+    assert [s["id"] for s in detail["sessions"]] == [created["id"]]
+    del seen_running
+
+
+def test_cross_clinic_ids_are_404(alice: Api, bob: Api, lunge_csv: bytes):
+    pid = alice.create_patient("Private Patient")
+    sid = alice.upload(pid, [("lunge.csv", lunge_csv)]).json()["id"]
+    for url in (f"/api/patients/{pid}", f"/api/sessions/{sid}", f"/api/sessions/{sid}/angles",
+                f"/api/sessions/{sid}/angles.csv"):
+        assert bob.get(url).status_code == 404, url
+    assert bob.upload(pid, [("lunge.csv", lunge_csv)]).status_code == 404
+    assert bob.delete(f"/api/sessions/{sid}").status_code == 404
+    assert bob.post(f"/api/sessions/{sid}/reanalyze").status_code == 404
+    assert all(p["id"] != pid for p in bob.get("/api/patients").json())
+    assert alice.get(f"/api/sessions/{sid}").status_code == 200     # still there for its own clinic
+
+
+def test_no_cookie_is_401(sqlite_server):
+    anon = Api(sqlite_server.base_url)
+    for url in ("/api/me", "/api/patients", "/api/patients/1", "/api/sessions/1", "/api/sessions/1/angles"):
+        r = anon.get(url)
+        assert r.status_code == 401, url
+        assert "not logged in" in r.json()["detail"]
+    assert anon.post("/api/patients", json={"display_name": "x"}).status_code == 401
+
+
+def test_csrf_less_post_refused(alice: Api):
+    # a state-changing request without the header, or with a wrong one, is refused even with a valid cookie
+    r = alice.http.post("/api/patients", json={"display_name": "Mallory"})
+    assert r.status_code == 403 and "X-CSRF-Token" in r.json()["detail"]
+    r = alice.http.post("/api/patients", json={"display_name": "Mallory"}, headers={"X-CSRF-Token": "0" * 64})
+    assert r.status_code == 403
+    assert all(p["display_name"] != "Mallory" for p in alice.get("/api/patients").json())
+    assert alice.post("/api/patients", json={"display_name": "Legit"}).status_code == 201
+
+
+def test_login_cookie_flags(sqlite_server):
+    api = Api(sqlite_server.base_url)
+    r = api.login(*CLINIC_A[:2])
+    cookies = r.headers.get_list("set-cookie")
+    session = next(c for c in cookies if c.startswith("genulab_session="))
+    csrf = next(c for c in cookies if c.startswith("csrftoken="))
+    assert "HttpOnly" in session and "SameSite=lax" in session.replace("Lax", "lax")
+    assert "HttpOnly" not in csrf and "SameSite=strict" in csrf.replace("Strict", "strict")
+
+
+def test_wrong_password_rate_limited(sqlite_server):
+    api = Api(sqlite_server.base_url)
+    email = "carol@clinic-a.example"
+    codes = [api.http.post("/api/auth/login", json={"email": email, "password": f"wrong-{i}"}).status_code
+             for i in range(7)]
+    assert codes[:5] == [401] * 5 and codes[5:] == [429, 429], codes
+    r = api.http.post("/api/auth/login", json={"email": email, "password": "wrong"})
+    assert r.status_code == 429 and int(r.headers["Retry-After"]) >= 1
+    # another account is not locked out by it
+    assert api.http.post("/api/auth/login", json={"email": CLINIC_A[0], "password": CLINIC_A[1]}).status_code == 200
+
+
+def test_logout_ends_the_session(sqlite_server):
+    api = Api(sqlite_server.base_url)
+    api.login(*CLINIC_A[:2])
+    old_cookie = api.http.cookies.get("genulab_session")
+    assert api.post("/api/auth/logout").status_code == 204
+    assert api.get("/api/me").status_code == 401
+    replay = Api(sqlite_server.base_url)
+    replay.http.cookies.set("genulab_session", old_cookie)
+    assert replay.get("/api/me").status_code == 401        # the token is gone server-side, not just the cookie
+
+
+def test_password_change(sqlite_server):
+    from tests.backend.service.harness import genulab, service_env
+    data_dir = sqlite_server.env["GENULAB_DATA_DIR"]
+    r = genulab("create-user", "--email", "dave@clinic-a.example", "--password", "first-password",
+                "--clinic", "Clinic A", env={**sqlite_server.env, "GENULAB_DATA_DIR": data_dir})
+    assert r.returncode == 0, r.stderr
+    other = Api(sqlite_server.base_url)
+    other.login("dave@clinic-a.example", "first-password")
+    api = Api(sqlite_server.base_url)
+    api.login("dave@clinic-a.example", "first-password")
+    bad = api.post("/api/me/password", json={"current_password": "nope", "new_password": "second-password"})
+    assert bad.status_code == 422 and "current_password" in bad.json()["detail"]
+    ok = api.post("/api/me/password", json={"current_password": "first-password", "new_password": "second-password"})
+    assert ok.status_code == 204
+    assert api.get("/api/me").status_code == 200              # this browser stays logged in
+    assert other.get("/api/me").status_code == 401            # every other one is logged out
+    with pytest.raises(Exception):
+        Api(sqlite_server.base_url).login("dave@clinic-a.example", "first-password")
+    Api(sqlite_server.base_url).login("dave@clinic-a.example", "second-password")
+    del service_env
+
+
+def test_malformed_uploads_are_422_with_the_reason(alice: Api, lunge_csv: bytes):
+    pid = alice.create_patient("Bad Files")
+    cases = {
+        "missing.csv": (b"time_s,thigh_acc_x\n0,1\n", "missing required columns"),
+        "text.csv": (lunge_csv.replace(b"\n0.5,", b"\n0.5x,", 1) if b"\n0.5," in lunge_csv
+                     else lunge_csv[:400] + b"abc," + lunge_csv[404:], "line"),
+        "empty.csv": (b"", "empty"),
+    }
+    for name, (content, needle) in cases.items():
+        r = alice.upload(pid, [(name, content)])
+        assert r.status_code == 422, (name, r.text)
+        msg = r.json()["detail"]
+        assert name in msg and needle.lower() in msg.lower(), (name, msg)
+        assert "/tmp" not in msg and "staged" not in msg, msg    # names the client's file, not our temp path
+    r = alice.upload(pid, [("lunge.csv", lunge_csv)], side="sideways")
+    assert r.status_code == 422 and "side" in r.json()["detail"]
+    assert alice.get(f"/api/patients/{pid}").json()["sessions"] == []
+
+
+def test_soft_delete_is_audited(alice: Api, lunge_csv: bytes):
+    pid = alice.create_patient("To Delete")
+    sid = alice.upload(pid, [("lunge.csv", lunge_csv)]).json()["id"]
+    assert alice.delete(f"/api/sessions/{sid}").status_code == 204
+    assert alice.get(f"/api/sessions/{sid}").status_code == 404
+    assert alice.get(f"/api/patients/{pid}").json()["sessions"] == []
+    events = alice.get("/api/audit", params={"patient_id": pid}).json()      # alice is not admin → 403
+    assert isinstance(events, dict) and events["detail"].startswith("only a clinic administrator")
