@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import subprocess
 import sys
 
@@ -18,12 +19,12 @@ def test_upload_poll_angles_equal_cli(alice: Api, lunge_csv: bytes, tmp_path):
     assert r.status_code == 201, r.text
     created = r.json()
     assert created["status"] == "queued"
-    seen_running = set()
     session = alice.wait_analysed(created["id"])
     assert session["status"] == "done", session["analysis"]["error_message"]
     assert session["result"]["estimator_version"]
     assert session["thigh_id"] == "00B4227B" and session["format"] == "csv"
     assert session["files"][0]["size_bytes"] == len(lunge_csv)
+    assert session["files"][0]["sha256"] == hashlib.sha256(lunge_csv).hexdigest()     # stored verbatim
 
     # the same numbers as the command line on the same file
     (tmp_path / "lunge.csv").write_bytes(lunge_csv)
@@ -43,7 +44,6 @@ def test_upload_poll_angles_equal_cli(alice: Api, lunge_csv: bytes, tmp_path):
 
     detail = alice.get(f"/api/patients/{pid}").json()
     assert [s["id"] for s in detail["sessions"]] == [created["id"]]
-    del seen_running
 
 
 def test_cross_clinic_ids_are_404(alice: Api, bob: Api, lunge_csv: bytes):
@@ -152,11 +152,48 @@ def test_malformed_uploads_are_422_with_the_reason(alice: Api, lunge_csv: bytes)
     assert alice.get(f"/api/patients/{pid}").json()["sessions"] == []
 
 
-def test_soft_delete_is_audited(alice: Api, lunge_csv: bytes):
+def test_soft_delete_is_audited(alice: Api, admin_a: Api, bob: Api, lunge_csv: bytes):
     pid = alice.create_patient("To Delete")
     sid = alice.upload(pid, [("lunge.csv", lunge_csv)]).json()["id"]
+    alice.get(f"/api/sessions/{sid}")
     assert alice.delete(f"/api/sessions/{sid}").status_code == 204
     assert alice.get(f"/api/sessions/{sid}").status_code == 404
     assert alice.get(f"/api/patients/{pid}").json()["sessions"] == []
-    events = alice.get("/api/audit", params={"patient_id": pid}).json()      # alice is not admin → 403
-    assert isinstance(events, dict) and events["detail"].startswith("only a clinic administrator")
+    r = alice.get("/api/audit", params={"patient_id": pid})            # a clinician may not read the trail
+    assert r.status_code == 403 and r.json()["detail"].startswith("only a clinic administrator")
+    events = admin_a.get("/api/audit", params={"patient_id": pid}).json()
+    me = alice.get("/api/me").json()["id"]
+    actions = [(e["action"], e["user_id"], e["session_id"]) for e in reversed(events)]
+    assert actions[:4] == [("patient_created", me, None), ("session_uploaded", me, sid),
+                           ("session_viewed", me, sid), ("session_deleted", me, sid)], actions
+    assert bob.get("/api/audit").status_code == 403
+
+
+def test_upload_over_the_limit_is_413_and_stores_nothing(alice: Api, lunge_csv: bytes):
+    pid = alice.create_patient("Big File")
+    big = lunge_csv * (1 + (3 * 1024 * 1024) // len(lunge_csv))       # > the server's 2 MB limit
+    r = alice.upload(pid, [("big.csv", big)])
+    assert r.status_code == 413 and "2 MB" in r.json()["detail"], r.text
+    assert alice.get(f"/api/patients/{pid}").json()["sessions"] == []
+    assert alice.upload(pid, [("lunge.csv", lunge_csv)]).status_code == 201     # the server is fine
+
+
+def test_reanalysis_keeps_the_old_result_until_done(alice: Api, lunge_csv: bytes):
+    pid = alice.create_patient("Re-run")
+    sid = alice.upload(pid, [("lunge.csv", lunge_csv)]).json()["id"]
+    first = alice.wait_analysed(sid)
+    assert first["status"] == "done"
+    old = first["result"]["id"]
+    r = alice.post(f"/api/sessions/{sid}/reanalyze")
+    assert r.status_code == 202, r.text
+    new = r.json()["analysis_id"]
+    assert new != old
+    during = alice.get(f"/api/sessions/{sid}").json()
+    assert during["analysis"]["id"] == new
+    if during["status"] != "done":                                   # (a fast worker may already be done)
+        assert during["result"]["id"] == old
+        assert alice.get(f"/api/sessions/{sid}/angles").json()["analysis_id"] == old
+        assert alice.post(f"/api/sessions/{sid}/reanalyze").status_code == 409     # one at a time
+    after = alice.wait_analysed(sid)
+    assert after["result"]["id"] == new and after["status"] == "done"
+    assert alice.get(f"/api/sessions/{sid}/angles").json()["analysis_id"] == new
