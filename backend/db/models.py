@@ -146,6 +146,10 @@ class Analysis(Base):
     error_message: Mapped[str | None] = mapped_column(Text)
     warnings: Mapped[list] = mapped_column(JSON, default=list)
     quality: Mapped[dict | None] = mapped_column(JSON)
+    # repetitions or strides (estimator.repetitions.Cycle.to_dict()), and the numbers of the ones the
+    # clinician excluded from the statistics
+    cycles: Mapped[list | None] = mapped_column(JSON)
+    excluded_cycles: Mapped[list] = mapped_column(JSON, default=list, server_default="[]")
     result_npz: Mapped[bytes | None] = deferred(mapped_column(LargeBinary))
 
 

@@ -19,7 +19,7 @@ DEMO_EMAIL = "demo@genulab.example"
 DEMO_CLINIC = "Demo clinic"
 LOGIN_FILE = "demo-login.txt"
 # (task, side, seed): what the demo patient has on file
-DEMO_SESSIONS = (("lunge", "right", 1), ("gait", "right", 2))
+DEMO_SESSIONS = (("lunge", "right", 1), ("lunge", "left", 3), ("gait", "right", 2))
 
 
 def demo_login(data_dir: Path) -> tuple[str, str] | None:

@@ -16,9 +16,9 @@ def test_first_start_creates_analysed_demo(tmp_path):
         api = Api(server.base_url)
         api.login(m.group(1), m.group(2))
         patients = api.get("/api/patients").json()
-        assert len(patients) == 1 and patients[0]["session_count"] == 2
+        assert len(patients) == 1 and patients[0]["session_count"] == 3
         sessions = api.get(f"/api/patients/{patients[0]['id']}").json()["sessions"]
-        assert sorted(s["task"] for s in sessions) == ["gait", "lunge"]
+        assert sorted(s["task"] for s in sessions) == ["gait", "lunge", "lunge"]
         assert all(s["status"] == "done" for s in sessions), sessions
         angles = api.get(f"/api/sessions/{sessions[0]['id']}/angles").json()
         assert len(angles["flexion_deg"]) > 1000 and max(angles["flexion_deg"]) > 20

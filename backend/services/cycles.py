@@ -1,0 +1,98 @@
+"""Repetitions and gait cycles of a session, as the dashboard and the report show them.
+
+The numbers come from estimator.repetitions (computed once, here, for every consumer); this module only
+loads the stored result and shapes it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sqlalchemy import select
+
+from backend.db.models import Analysis, RecordingSession
+from backend.services.sessions import decode_result
+from estimator.repetitions import ANGLES, METRICS, NORMALISED_POINTS, Cycle, cycle_statistics, symmetry_index
+
+METHOD = {
+    "repetition": "repetitions: excursions of knee flexion from the standing baseline (estimator/repetitions.py)",
+    "stride": "strides: heel strike to heel strike from the shank's sagittal angular rate (Aminian 2002, "
+              "Salarian 2004)",
+}
+
+
+def _list(a: np.ndarray) -> list:
+    return [None if not np.isfinite(x) else round(float(x), 4) for x in np.asarray(a, dtype=float)]
+
+
+def angles_of(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    arrays = decode_result(analysis.result_npz)
+    return arrays["time_s"], {k: arrays[f"{k}_deg"] for k in ANGLES}
+
+
+def cycles_view(sess: RecordingSession, analysis: Analysis, *, with_curves: bool = True) -> dict:
+    cycles = [Cycle.from_dict(c) for c in (analysis.cycles or [])]
+    excluded = list(analysis.excluded_cycles or [])
+    time_s, angles = angles_of(analysis)
+    stats = cycle_statistics(time_s, angles, cycles, excluded)
+    kind = cycles[0].kind if cycles else ("stride" if sess.task == "gait" else
+                                          "repetition" if sess.task in ("lunge", "squat") else None)
+    out = {
+        "session_id": sess.id, "analysis_id": analysis.id, "task": sess.task, "side": sess.side, "kind": kind,
+        "method": METHOD.get(kind or "", "no cycles for this task"),
+        "metrics": list(METRICS), "rows": [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}
+                                           for r in stats.rows],
+        "mean": {k: (None if v is None else round(v, 4)) for k, v in stats.mean.items()},
+        "sd": {k: (None if v is None else round(v, 4)) for k, v in stats.sd.items()},
+        "included": stats.included, "excluded": sorted(excluded),
+    }
+    if with_curves:
+        out["curves"] = {
+            "percent": list(np.linspace(0.0, 100.0, NORMALISED_POINTS)),
+            "cycles": {k: [_list(row) for row in stats.curves[k]] for k in ANGLES},
+            "mean": {k: _list(stats.curve_mean[k]) for k in ANGLES},
+            "sd": {k: _list(stats.curve_sd[k]) for k in ANGLES},
+        }
+        out["normative"] = None
+        if sess.task == "gait":
+            from estimator.normative import knee_flexion_band
+            band = knee_flexion_band(NORMALISED_POINTS)
+            out["normative"] = {"angle": "flexion", "percent": _list(band["percent"]),
+                                "mean_deg": _list(band["mean_deg"]), "sd_deg": _list(band["sd_deg"]),
+                                "citation": band["citation"], "population": band["population"]}
+    return out
+
+
+def set_excluded(analysis: Analysis, number: int, excluded: bool) -> None:
+    numbers = {c["number"] for c in (analysis.cycles or [])}
+    if number not in numbers:
+        raise KeyError(number)
+    current = set(analysis.excluded_cycles or [])
+    (current.add if excluded else current.discard)(number)
+    analysis.excluded_cycles = sorted(current)      # a new list, so the JSON column is marked changed
+
+
+def latest_done_session(db, clinic_id: int, patient_id: int, task: str, side: str):
+    rows = db.execute(select(RecordingSession, Analysis)
+                      .join(Analysis, Analysis.id == RecordingSession.current_analysis_id)
+                      .where(RecordingSession.clinic_id == clinic_id, RecordingSession.patient_id == patient_id,
+                             RecordingSession.task == task, RecordingSession.side == side,
+                             RecordingSession.deleted_at.is_(None))
+                      .order_by(RecordingSession.recorded_at.desc().nulls_last(),
+                                RecordingSession.uploaded_at.desc()).limit(1)).first()
+    return rows if rows else None
+
+
+def comparison_view(db, clinic_id: int, patient_id: int, task: str) -> dict:
+    """Left vs right for one task: each side's newest analysed session, and the symmetry index per metric."""
+    sides = {}
+    for side in ("right", "left"):
+        found = latest_done_session(db, clinic_id, patient_id, task, side)
+        sides[side] = cycles_view(*found) if found else None
+    symmetry = {}
+    if sides["right"] and sides["left"]:
+        for m in METRICS:
+            symmetry[m] = symmetry_index(sides["right"]["mean"].get(m), sides["left"]["mean"].get(m))
+            if symmetry[m] is not None:
+                symmetry[m] = round(symmetry[m], 2)
+    return {"task": task, "right": sides["right"], "left": sides["left"], "symmetry_index_pct": symmetry,
+            "symmetry_definition": "100·(right − left)/(½·(right + left)), Robinson et al. 1987; 0 = symmetric"}
