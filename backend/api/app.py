@@ -12,7 +12,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.api.ratelimit import LoginLimiter
-from backend.api.routers import audit, auth, patients, sessions
+from backend.api.routers import audit, auth, cycles, patients, sessions
 from backend.db.engine import session_factory
 from backend.settings import Settings
 
@@ -90,7 +90,7 @@ def create_app(settings: Settings, queue) -> FastAPI:
     redis_url = settings.queue_url if settings.queue_url and settings.queue_url.startswith("redis") else None
     app.state.login_limiter = LoginLimiter(settings.login_failures_per_minute, redis_url)
 
-    for module in (auth, patients, sessions, audit):
+    for module in (auth, patients, sessions, cycles, audit):
         app.include_router(module.router, prefix="/api")
 
     @app.get("/api/health", tags=["health"])

@@ -221,7 +221,9 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
             files = db.scalars(select(UploadFile).where(UploadFile.session_id == sess.id)
                                .order_by(UploadFile.position)).all()
             named = [(f.filename, f.content) for f in files]
-            side, thigh_id, shank_id = sess.side, sess.thigh_id, sess.shank_id
+            side, task, thigh_id, shank_id = sess.side, sess.task, sess.thigh_id, sess.shank_id
+            previous = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
+            previous_cycles = (previous.cycles or [], previous.excluded_cycles or []) if previous else ([], [])
         staged_dir, staged = stage_bytes(tmp_root, named)
         _, recording = parse_staged(staged, thigh_id=thigh_id, shank_id=shank_id)
         progress("parsed", 0.05, force=True)
@@ -231,10 +233,15 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
 
         # the estimator reports 0..1 per stage; parsing took the first 5 %, storing takes the last 2 %
         kin = analyze(recording, side=side, progress=lambda st, fr: progress(st, 0.05 + 0.93 * fr, force=True))
+        from estimator.repetitions import find_cycles
+
+        cycles = [c.to_dict() for c in find_cycles(task, kin.time_s, kin.flexion_deg, shank_gyr=recording.shank_gyr,
+                                                    q_shank_sensor_segment=kin.q_shank_sensor_segment)]
         warnings = list(dict.fromkeys(list(recording.warnings) + list(kin.quality.warnings)))
         ok = _finish(db_factory, analysis_id, me, status="done", stage="done", progress_pct=100.0,
                      estimator_version=__version__, result_npz=encode_result(kin),
-                     quality=_jsonable(kin.quality.to_dict()), warnings=warnings)
+                     quality=_jsonable(kin.quality.to_dict()), warnings=warnings, cycles=_jsonable(cycles),
+                     excluded_cycles=carry_over_exclusions(*previous_cycles, cycles))
         return "done" if ok else "superseded"
     except UploadRejected as exc:
         _finish(db_factory, analysis_id, me, status="failed", stage="failed", error_message=str(exc))
@@ -248,6 +255,18 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
         beat.stop_event.set()
         if staged_dir is not None:
             shutil.rmtree(staged_dir, ignore_errors=True)
+
+
+def carry_over_exclusions(old_cycles: list[dict], old_excluded: list[int], new_cycles: list[dict]) -> list[int]:
+    """A re-analysis keeps the clinician's exclusions for the cycles it finds again (start within 0.3 s)."""
+    starts = {c["number"]: c["start_s"] for c in old_cycles}
+    keep = []
+    for number in old_excluded:
+        if number not in starts:
+            continue
+        match = [c["number"] for c in new_cycles if abs(c["start_s"] - starts[number]) <= 0.3]
+        keep.extend(match[:1])
+    return sorted(set(keep))
 
 
 def _jsonable(obj):
