@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -17,7 +16,6 @@ from backend.db.engine import session_factory
 from backend.settings import Settings
 
 log = logging.getLogger("genulab.api")
-FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
 
 
 class _BodyTooLarge(Exception):
@@ -113,13 +111,8 @@ def create_app(settings: Settings, queue) -> FastAPI:
         log.exception("internal error on %s %s", request.method, request.url.path)
         return JSONResponse(status_code=500, content={"detail": "internal error; it has been logged"})
 
-    if (FRONTEND_DIR / "index.html").exists():
-        from fastapi.staticfiles import StaticFiles
-        app.mount("/", StaticFiles(directory=FRONTEND_DIR, html=True), name="frontend")
-    else:
-        @app.get("/", include_in_schema=False)
-        def root() -> dict:
-            return {"genulab": __version__, "api": "/api", "docs": "/docs"}
+    from backend.api.frontend import mount_frontend
+    mount_frontend(app)           # last: the static mount at / must not shadow the API
 
     app.add_middleware(UploadLimit, limit_bytes=settings.upload_limit_bytes)
     return app

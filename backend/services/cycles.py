@@ -13,6 +13,9 @@ from backend.db.models import Analysis, RecordingSession
 from backend.services.sessions import decode_result
 from estimator.repetitions import ANGLES, METRICS, NORMALISED_POINTS, Cycle, cycle_statistics, symmetry_index
 
+# magnitudes (positive by nature), for which the symmetry index is defined
+SYMMETRY_METRICS = ("peak_flexion_deg", "flexion_rom_deg", "varus_rom_deg", "internal_rotation_rom_deg", "duration_s")
+
 METHOD = {
     "repetition": "repetitions: excursions of knee flexion from the standing baseline (estimator/repetitions.py)",
     "stride": "strides: heel strike to heel strike from the shank's sagittal angular rate (Aminian 2002, "
@@ -88,11 +91,16 @@ def comparison_view(db, clinic_id: int, patient_id: int, task: str) -> dict:
     for side in ("right", "left"):
         found = latest_done_session(db, clinic_id, patient_id, task, side)
         sides[side] = cycles_view(*found) if found else None
-    symmetry = {}
+    symmetry, difference = {}, {}
     if sides["right"] and sides["left"]:
         for m in METRICS:
-            symmetry[m] = symmetry_index(sides["right"]["mean"].get(m), sides["left"]["mean"].get(m))
-            if symmetry[m] is not None:
-                symmetry[m] = round(symmetry[m], 2)
+            r, l = sides["right"]["mean"].get(m), sides["left"]["mean"].get(m)
+            difference[m] = None if r is None or l is None else round(r - l, 3)
+            # the index divides by the mean of both sides: meaningful for magnitudes only, not for signed
+            # angles near zero (varus/rotation at peak flexion), which get the difference alone
+            if m in SYMMETRY_METRICS:
+                si = symmetry_index(r, l)
+                symmetry[m] = None if si is None else round(si, 2)
     return {"task": task, "right": sides["right"], "left": sides["left"], "symmetry_index_pct": symmetry,
+            "difference_right_minus_left": difference,
             "symmetry_definition": "100·(right − left)/(½·(right + left)), Robinson et al. 1987; 0 = symmetric"}

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, Response
+from pydantic import BaseModel
 
 from backend.api.deps import (CSRF_COOKIE, SESSION_COOKIE, CurrentUser, DbDep, SettingsDep, client_address)
 from backend.api.schemas import ClinicOut, LoginIn, PasswordChangeIn, UserOut
 from backend.services import audit
 from backend.services.accounts import (AccountError, authenticate, change_password, csrf_token_for,
-                                       end_login_session, normalise_email, start_login_session)
+                                       end_login_session, normalise_email, start_login_session,
+                                       user_for_token)
 
 router = APIRouter(tags=["auth"])
 
@@ -58,6 +60,17 @@ def logout(request: Request, user: CurrentUser, db: DbDep) -> Response:
     response.delete_cookie(SESSION_COOKIE, path="/")
     response.delete_cookie(CSRF_COOKIE, path="/")
     return response
+
+
+class SessionState(BaseModel):
+    user: UserOut | None
+
+
+@router.get("/auth/session", response_model=SessionState)
+def session_state(request: Request, db: DbDep) -> SessionState:
+    """Who is logged in, without a 401 when nobody is (the dashboard's first question)."""
+    user = user_for_token(db, request.cookies.get(SESSION_COOKIE))
+    return SessionState(user=user_out(user) if user else None)
 
 
 @router.get("/me", response_model=UserOut)

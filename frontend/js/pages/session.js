@@ -1,0 +1,149 @@
+import { api, ApiError } from '../api.js';
+import { anglePlot, COLORS, cyclesPlot, linkPlots } from '../plots.js';
+import { fmt, fmtDate, h, sleep, statusBadge } from '../ui.js';
+import { ANGLE_WORDS, clinicianWarning, METRIC_WORDS, STATUS_WORDS, TASK_WORDS } from '../words.js';
+
+const PLOTS = [['flexion', 'plot-flexion'], ['varus', 'plot-varus'], ['internal_rotation', 'plot-rotation']];
+
+function qualityList(q) {
+  if (!q) return h('p', { class: 'muted' }, 'No summary.');
+  const v = (x) => (Array.isArray(x) ? x.map((y) => fmt(y, 3)).join(', ') : typeof x === 'number' ? fmt(x, 3) : String(x));
+  const labels = {
+    joint_axis_thigh: 'Knee axis in the thigh sensor', joint_axis_shank: 'Knee axis in the shank sensor',
+    joint_center_thigh_m: 'Knee centre from the thigh sensor, m', joint_center_shank_m: 'Knee centre from the shank sensor, m',
+    axis_gyro_residual_rad_s: 'Axis fit residual, rad/s', center_acc_residual_m_s2: 'Centre fit residual, m/s²',
+    excitation_thigh_rad_s: 'Thigh motion (RMS), rad/s', excitation_shank_rad_s: 'Shank motion (RMS), rad/s',
+    standing_window_s: 'Neutral (standing) window, s', standing_found: 'Quiet standing found', flexion_range_deg: 'Flexion range, °',
+    rate_hz: 'Sampling rate, Hz', estimator_version: 'Estimator version',
+  };
+  return h('dl', { class: 'kv' }, Object.entries(labels).filter(([k]) => k in q).flatMap(([k, label]) => [h('dt', {}, label), h('dd', {}, v(q[k]))]));
+}
+
+export async function render(view, [sessionId], ctx) {
+  let s = await api('GET', `/api/sessions/${sessionId}`);
+  if (!ctx.isCurrent()) return;
+  const title = `${TASK_WORDS[s.task] || s.task} — ${s.side} knee`;
+  const status = h('span', { id: 'session-status' }, statusBadge(s.status, STATUS_WORDS));
+  view.append(
+    h('p', { class: 'small' }, h('a', { href: `#/patients/${s.patient_id}` }, '← Patient')),
+    h('h1', { id: 'session-title' }, title, ' ', status),
+    h('dl', { id: 'session-meta', class: 'kv' },
+      h('dt', {}, 'Recorded'), h('dd', {}, fmtDate(s.recorded_at || s.uploaded_at)),
+      h('dt', {}, 'Duration'), h('dd', {}, `${fmt(s.duration_s, 1)} s at ${fmt(s.sampling_rate_hz, 0)} Hz`),
+      h('dt', {}, 'Sensors'), h('dd', {}, `thigh ${s.thigh_id || '–'}, shank ${s.shank_id || '–'} (${s.format})`),
+      h('dt', {}, 'Files'), h('dd', {}, s.files.map((f) => f.filename).join(', ')),
+      h('dt', {}, 'Calibration'), h('dd', {}, 'standing pose (all angles 0 in the quiet standing at the start)')));
+
+  // an analysis still running: wait here with a progress bar
+  if (s.status === 'queued' || s.status === 'running' || (!s.result && s.status !== 'failed')) {
+    const bar = h('progress', { id: 'analysis-progress', max: 100, value: s.progress_pct });
+    const stage = h('span', { id: 'analysis-stage', class: 'muted' });
+    view.append(h('div', { class: 'card' }, h('label', { for: 'analysis-progress' }, 'Analysis'), bar, stage));
+    while (!s.result && (s.status === 'queued' || s.status === 'running')) {
+      await sleep(400);
+      if (!ctx.isCurrent()) return;
+      s = await api('GET', `/api/sessions/${sessionId}`);
+      bar.value = s.progress_pct;
+      stage.textContent = `${STATUS_WORDS[s.status]}${s.status === 'running' ? ': ' + s.analysis.stage : ''}`;
+    }
+    status.replaceChildren(statusBadge(s.status, STATUS_WORDS));
+  }
+  if (!s.result) {
+    view.append(h('div', { id: 'session-error', class: 'message error', role: 'alert' },
+      `The analysis failed: ${s.analysis.error_message || 'no reason given'}`));
+    return;
+  }
+
+  const warnings = h('ul', { id: 'session-warnings' }, s.warnings.map((w) => {
+    const c = clinicianWarning(w);
+    return h('li', { class: 'message warn' }, h('strong', {}, c.title), c.meaning ? ` — ${c.meaning}` : '',
+      h('div', { class: 'small' }, c.detail));
+  }));
+  if (!s.warnings.length) warnings.append(h('li', { class: 'message ok' }, 'No warnings: the recording looks like a well-measured knee.'));
+  const rerun = s.status !== 'done' && s.analysis.id !== s.result.id
+    ? h('p', { class: 'message warn' }, `A new analysis is ${STATUS_WORDS[s.status].toLowerCase()}; the previous result is shown.`) : null;
+  const actions = h('div', { class: 'toolbar' },
+    h('a', { id: 'download-csv', class: 'button secondary', href: `/api/sessions/${s.id}/angles.csv`, download: '' }, 'Download angles (CSV)'),
+    h('button', { id: 'reanalyze-button', type: 'button', class: 'secondary', onclick: async (e) => {
+      e.target.disabled = true;
+      try { await api('POST', `/api/sessions/${s.id}/reanalyze`); location.reload(); } catch (err) { alert(err.message); e.target.disabled = false; }
+    } }, 'Analyse again'),
+    h('button', { id: 'delete-button', type: 'button', class: 'danger', onclick: async () => {
+      if (!confirm('Delete this session? It disappears from the patient file (the raw data is kept for the audit).')) return;
+      await api('DELETE', `/api/sessions/${s.id}`);
+      location.hash = `#/patients/${s.patient_id}`;
+    } }, 'Delete'));
+  const plotDivs = PLOTS.map(([, id]) => h('div', { id, class: 'plot', role: 'img', 'aria-label': id.replace('plot-', '') + ' over time' }));
+  view.append(rerun || '', h('section', { class: 'card' }, h('h2', {}, 'What to know about this recording'), warnings,
+    h('details', { id: 'quality-summary' }, h('summary', {}, 'Quality summary (for the curious)'), qualityList(s.quality))),
+  h('section', { class: 'card' }, h('h2', {}, 'Knee angles'), actions,
+    h('p', { class: 'small muted' }, 'Shaded: ±2 standard deviations of the estimate. Zoom one plot and the others follow.'),
+    h('div', { class: 'plots' }, plotDivs)));
+
+  const angles = await api('GET', `/api/sessions/${s.id}/angles`);
+  if (!ctx.isCurrent()) return;
+  const color = COLORS[s.side] || COLORS.right;
+  await Promise.all(PLOTS.map(([angle], i) => anglePlot(plotDivs[i], angles.time_s, angles[`${angle}_deg`],
+    angles[`${angle}_sd_deg`], ANGLE_WORDS[angle].title, ANGLE_WORDS[angle].axis, color)));
+  linkPlots(plotDivs);
+
+  await renderCycles(view, s, ctx);
+}
+
+async function renderCycles(view, s, ctx) {
+  const section = h('section', { id: 'cycles', class: 'card' });
+  view.append(section);
+  let cv = await api('GET', `/api/sessions/${s.id}/cycles`);
+  if (!ctx.isCurrent()) return;
+  const noun = cv.kind === 'stride' ? 'Strides' : 'Repetitions';
+  section.append(h('h2', {}, cv.kind ? `${noun} (0–100 %)` : 'Repetitions'));
+  if (!cv.kind || !cv.rows.length) {
+    section.append(h('p', { class: 'muted' }, cv.kind ? `No ${noun.toLowerCase()} were found in this recording.` : 'Repetitions are found for lunges, squats and walking.'));
+    return;
+  }
+  const angleSelect = h('select', { id: 'cycles-angle', 'aria-label': 'Angle shown' },
+    Object.entries(ANGLE_WORDS).map(([k, v]) => h('option', { value: k }, v.title)));
+  const plot = h('div', { id: 'cycles-plot', class: 'plot tall' });
+  const tbody = h('tbody'); const tfoot = h('tfoot');
+  const metrics = Object.keys(METRIC_WORDS);
+  const cls = { peak_flexion_deg: 'peak-flexion' };
+  const table = h('table', { id: 'cycles-table' }, h('thead', {}, h('tr', {}, h('th', { scope: 'col' }, '#'),
+    ...metrics.map((m) => h('th', { scope: 'col', class: 'num' }, METRIC_WORDS[m])), h('th', { scope: 'col' }, 'Exclude'))), tbody, tfoot);
+  const normNote = cv.normative ? h('p', { id: 'normative-citation', class: 'small muted' },
+    `Grey band (flexion): normative mean ± 1 SD, ${cv.normative.population}. ${cv.normative.citation}.`) : '';
+  const note = h('p', { class: 'small muted' }, `${cv.method}. Mean ± SD over the included ${noun.toLowerCase()}; click a legend entry to show or hide one.`);
+  section.append(h('div', { class: 'toolbar' }, h('label', { for: 'cycles-angle' }, 'Angle'), angleSelect), plot, normNote, note, table);
+
+  function fill() {
+    tbody.replaceChildren(...cv.rows.map((r) => {
+      const box = h('input', { type: 'checkbox', class: 'exclude-toggle', 'aria-label': `Exclude ${noun.toLowerCase().slice(0, -1)} ${r.number}` });
+      box.checked = r.excluded;
+      box.disabled = !r.complete;
+      box.addEventListener('change', async () => {
+        box.disabled = true;
+        try {
+          cv = await api('PUT', `/api/sessions/${s.id}/cycles/${r.number}`, { excluded: box.checked });
+          fill();
+          await cyclesPlot(plot, cv, angleSelect.value, ANGLE_WORDS[angleSelect.value].axis);
+        } catch (err) {
+          box.checked = !box.checked;
+          document.getElementById('app-error').textContent = `Could not save: ${err.message}`;
+          document.getElementById('app-error').hidden = false;
+        } finally { box.disabled = !r.complete; }
+      });
+      return h('tr', { dataset: { cycle: r.number }, class: r.included ? '' : (r.complete ? 'excluded' : 'incomplete'),
+        title: r.note || '' },
+      h('th', { scope: 'row' }, r.number, r.complete ? '' : ' (incomplete)'),
+      ...metrics.map((m) => h('td', { class: `num ${cls[m] || ''}` }, fmt(r[m], m === 'duration_s' ? 2 : 1))),
+      h('td', { class: 'toggle' }, box));
+    }));
+    tfoot.replaceChildren(
+      h('tr', { id: 'cycles-mean' }, h('td', {}, `Mean (n=${cv.included.length})`),
+        ...metrics.map((m) => h('td', { class: `num ${cls[m] || ''}` }, fmt(cv.mean[m], m === 'duration_s' ? 2 : 1))), h('td')),
+      h('tr', { id: 'cycles-sd' }, h('td', {}, 'SD'),
+        ...metrics.map((m) => h('td', { class: `num ${cls[m] || ''}` }, fmt(cv.sd[m], m === 'duration_s' ? 2 : 1))), h('td')));
+  }
+  fill();
+  angleSelect.addEventListener('change', () => cyclesPlot(plot, cv, angleSelect.value, ANGLE_WORDS[angleSelect.value].axis));
+  await cyclesPlot(plot, cv, 'flexion', ANGLE_WORDS.flexion.axis);
+}

@@ -1,0 +1,39 @@
+// The estimator's warnings and states in words a clinician reads first; the full text stays below.
+
+const RULES = [
+  [/no quiet standing/i, 'No quiet standing at the start', 'Angles are relative to the quietest moment, not to upright standing.'],
+  [/do not move like the two sides of a knee/i, 'Sensors may be misplaced', 'Check that one sensor is on the thigh and one on the shank of the same leg and that neither slipped. The angles are not reliable.'],
+  [/knee axis was vertical/i, 'Not a standing knee', 'Only the flexion angle is meaningful in this recording.'],
+  [/bent only/i, 'Little knee bending', 'Varus/valgus and rotation are less reliable when the knee hardly bends.'],
+  [/saturated/i, 'Sensor out of range', 'During the fastest movements a sensor hit its limit; angles there may be wrong.'],
+  [/interpolated|time gap/i, 'Dropped samples filled in', 'A few short gaps in the recording were bridged.'],
+];
+
+export function clinicianWarning(text) {
+  for (const [re, title, meaning] of RULES) if (re.test(text)) return { title, meaning, detail: text };
+  return { title: 'Note', meaning: '', detail: text };
+}
+
+export const STATUS_WORDS = {
+  queued: 'Waiting for analysis',
+  running: 'Analysing',
+  done: 'Analysed',
+  failed: 'Analysis failed',
+};
+
+export const TASK_WORDS = { lunge: 'Lunge', squat: 'Squat', gait: 'Walking', other: 'Other' };
+export const ANGLE_WORDS = {
+  flexion: { title: 'Flexion / extension', axis: 'flexion (+) / extension (−), °' },
+  varus: { title: 'Varus / valgus', axis: 'varus (+) / valgus (−), °' },
+  internal_rotation: { title: 'Internal / external rotation', axis: 'internal (+) / external (−), °' },
+};
+
+export const METRIC_WORDS = {
+  peak_flexion_deg: 'Peak flexion °',
+  flexion_rom_deg: 'Flexion ROM °',
+  varus_rom_deg: 'Varus/valgus ROM °',
+  internal_rotation_rom_deg: 'Rotation ROM °',
+  varus_at_peak_flexion_deg: 'Varus at peak flexion °',
+  internal_rotation_at_peak_flexion_deg: 'Rotation at peak flexion °',
+  duration_s: 'Duration s',
+};
