@@ -5,7 +5,7 @@ from __future__ import annotations
 import hmac
 from typing import Annotated, Iterator
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Request
 from sqlalchemy.orm import Session
 
 from backend.db.models import User
@@ -16,6 +16,10 @@ SESSION_COOKIE = "genulab_session"
 CSRF_COOKIE = "csrftoken"
 CSRF_HEADER = "X-CSRF-Token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+# Row ids are 1 … 2**63 - 1 (SQLite's INTEGER is 64-bit); binding a Python int outside ±2**63 raises
+# OverflowError in the SQLite driver, so ids out of range are refused up front with a 422 instead of a 500.
+MAX_ROW_ID = 2**63 - 1
+RowId = Annotated[int, Path(ge=1, le=MAX_ROW_ID)]
 
 
 def get_settings(request: Request) -> Settings:

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
-from backend.api.deps import AdminUser, DbDep
+from backend.api.deps import MAX_ROW_ID, AdminUser, DbDep
 from backend.api.schemas import AuditOut
 from backend.db.models import AuditEvent
 
@@ -15,7 +15,8 @@ router = APIRouter(tags=["audit"])
 
 
 @router.get("/audit", response_model=list[AuditOut])
-def list_audit(user: AdminUser, db: DbDep, patient_id: int | None = None,
+def list_audit(user: AdminUser, db: DbDep,
+               patient_id: Annotated[int | None, Query(ge=1, le=MAX_ROW_ID)] = None,
                limit: Annotated[int, Query(ge=1, le=1000)] = 200) -> list[AuditOut]:
     stmt = select(AuditEvent).where(AuditEvent.clinic_id == user.clinic_id)
     if patient_id is not None:

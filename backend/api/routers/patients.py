@@ -13,7 +13,7 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile
 from sqlalchemy import func, or_, select
 
-from backend.api.deps import CurrentUser, DbDep, SettingsDep, client_address
+from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_address
 from backend.api.schemas import PatientDetail, PatientIn, PatientOut, SessionBrief, SessionCreated, Side, Task
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit
@@ -91,7 +91,7 @@ def create_patient(body: PatientIn, request: Request, user: CurrentUser, db: DbD
 
 
 @router.get("/patients/{patient_id}", response_model=PatientDetail)
-def get_patient(patient_id: int, request: Request, user: CurrentUser, db: DbDep) -> PatientDetail:
+def get_patient(patient_id: RowId, request: Request, user: CurrentUser, db: DbDep) -> PatientDetail:
     p = get_patient_or_404(db, user, patient_id)
     sessions = db.scalars(select(RecordingSession).where(RecordingSession.patient_id == p.id,
                                                          RecordingSession.deleted_at.is_(None))
@@ -110,7 +110,7 @@ def get_patient(patient_id: int, request: Request, user: CurrentUser, db: DbDep)
              responses={413: {"description": "upload too large"},
                         422: {"description": "the files are not a readable session (the message says why)"}})
 def upload_session(
-    patient_id: int, request: Request, user: CurrentUser, db: DbDep, settings: SettingsDep,
+    patient_id: RowId, request: Request, user: CurrentUser, db: DbDep, settings: SettingsDep,
     files: Annotated[list[UploadFile], File(description="one open-CSV file, the Xsens .txt files of the "
                                                         "thigh and shank sensors, or one .mtb log")],
     side: Annotated[Side, Form()],

@@ -9,7 +9,7 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException, Request, Response
 from sqlalchemy import select
 
-from backend.api.deps import CurrentUser, DbDep, SettingsDep, client_address
+from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_address
 from backend.api.schemas import AnalysisOut, AnglesOut, FileOut, SessionCreated, SessionOut
 from backend.db.models import Analysis, RecordingSession, utcnow
 from backend.formats.angles_csv import ANGLE_COLUMNS, write_angles_csv
@@ -64,7 +64,7 @@ def _result_or_409(db, sess: RecordingSession) -> tuple[Analysis, dict]:
 
 
 @router.get("/sessions/{session_id}", response_model=SessionOut)
-def get_session(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> SessionOut:
+def get_session(session_id: RowId, request: Request, user: CurrentUser, db: DbDep) -> SessionOut:
     sess = get_session_or_404(db, user, session_id)
     out = session_out(db, sess)
     audit.record(db, user, "session_viewed", patient_id=sess.patient_id, session_id=sess.id,
@@ -75,7 +75,7 @@ def get_session(session_id: int, request: Request, user: CurrentUser, db: DbDep)
 
 @router.get("/sessions/{session_id}/angles", response_model=AnglesOut,
             responses={409: {"description": "no finished analysis yet"}})
-def get_angles(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> AnglesOut:
+def get_angles(session_id: RowId, request: Request, user: CurrentUser, db: DbDep) -> AnglesOut:
     sess = get_session_or_404(db, user, session_id)
     a, arrays = _result_or_409(db, sess)
     audit.record(db, user, "angles_viewed", patient_id=sess.patient_id, session_id=sess.id,
@@ -87,7 +87,7 @@ def get_angles(session_id: int, request: Request, user: CurrentUser, db: DbDep) 
 
 @router.get("/sessions/{session_id}/angles.csv", response_class=Response,
             responses={200: {"content": {"text/csv": {}}}, 409: {"description": "no finished analysis yet"}})
-def get_angles_csv(session_id: int, request: Request, user: CurrentUser, db: DbDep,
+def get_angles_csv(session_id: RowId, request: Request, user: CurrentUser, db: DbDep,
                    settings: SettingsDep) -> Response:
     sess = get_session_or_404(db, user, session_id)
     a, arrays = _result_or_409(db, sess)
@@ -105,7 +105,7 @@ def get_angles_csv(session_id: int, request: Request, user: CurrentUser, db: DbD
 
 
 @router.delete("/sessions/{session_id}", status_code=204)
-def delete_session(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> Response:
+def delete_session(session_id: RowId, request: Request, user: CurrentUser, db: DbDep) -> Response:
     sess = get_session_or_404(db, user, session_id)
     sess.deleted_at, sess.deleted_by = utcnow(), user.id   # soft: the raw bytes and results stay
     audit.record(db, user, "session_deleted", patient_id=sess.patient_id, session_id=sess.id,
@@ -115,7 +115,7 @@ def delete_session(session_id: int, request: Request, user: CurrentUser, db: DbD
 
 
 @router.post("/sessions/{session_id}/reanalyze", response_model=SessionCreated, status_code=202)
-def reanalyze(session_id: int, request: Request, user: CurrentUser, db: DbDep) -> SessionCreated:
+def reanalyze(session_id: RowId, request: Request, user: CurrentUser, db: DbDep) -> SessionCreated:
     """Analyse again (e.g. after an estimator upgrade); the current result is served until the new one is done."""
     sess = get_session_or_404(db, user, session_id)
     busy = db.scalar(select(Analysis).where(Analysis.session_id == sess.id,

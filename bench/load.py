@@ -1,0 +1,311 @@
+"""Load bench: many concurrent uploads into a real `genulab serve`, until every session is analysed.
+
+Starts ``genulab serve`` on 127.0.0.1 with a fresh temporary data dir — the embedded default: SQLite database,
+SQLite job queue, one analysis thread inside the server — and with ``--workers N`` also N ``genulab worker``
+processes on the same data dir (each one analysis thread).  Creates a user, then uploads ``--n`` (default 50)
+different 1-minute simulated sessions, ``--concurrency`` (default 50) at a time, from threads sharing one
+logged-in httpx client (cookies + ``X-CSRF-Token`` like the dashboard).  The sessions are
+``estimator.simulate.simulate(task, duration_s=60)`` for lunge, squat, gait and gait_turns (uploaded as task
+"other"), alternating right/left leg, seed = index, written with ``backend.formats.open_csv.write_session_csv``
+before the clock starts.  Then it polls the patients' session lists until every session is done or failed.
+
+Printed: HTTP status counts (and the number of 5xx), sessions stored (sum of the patients' session counts and
+each created session read back), p50/p95/max upload latency (request sent → 201 received), the time from the
+first upload until the last upload answered and until every analysis finished, analyses per minute (wall clock
+over the whole run, and the server's own rate: analyses / (last finished_at − first started_at)), and the mean
+queue wait and run time per analysis from the server's timestamps.  Figures only; no timing is asserted.  Exit
+code 1 (after printing) if any response was a 5xx, an upload was refused, a session is missing or an analysis
+failed or did not finish within ``--timeout`` — those are correctness failures, not speed.
+
+Run: ``python bench/load.py`` (defaults: 50 uploads, 50 at a time, embedded worker only; a few minutes on
+2 cores), ``python bench/load.py --n 10 --concurrency 5 --workers 1`` while developing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from datetime import datetime
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import httpx  # noqa: E402
+
+EMAIL, PASSWORD, CLINIC = "load@bench.example", "load-bench-password-1", "Load Bench Clinic"
+# simulate() task → the API's task field
+TASKS = (("lunge", "lunge"), ("squat", "squat"), ("gait", "gait"), ("gait_turns", "other"))
+DURATION_S = 60.0
+PATIENTS = 5
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    """A `genulab` subprocess in its own process group, output to a log file."""
+
+    def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
+        self.log_path = log
+        self._fh = open(log, "ab")
+        self.proc = subprocess.Popen([sys.executable, "-m", "backend.cli", *args], cwd=ROOT, env=env,
+                                     stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGTERM)
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(10)
+            except ProcessLookupError:
+                pass
+        self._fh.close()
+
+    def tail(self, n: int = 4000) -> str:
+        return self.log_path.read_text(errors="replace")[-n:]
+
+
+def simulate_sessions(n: int, out_dir: Path) -> list[dict]:
+    from backend.formats.open_csv import write_session_csv
+    from estimator.simulate import simulate
+
+    sessions = []
+    for i in range(n):
+        sim_task, api_task = TASKS[i % len(TASKS)]
+        side = "right" if (i // len(TASKS)) % 2 == 0 else "left"
+        sim = simulate(sim_task, side=side, noise="mtw", seed=i, duration_s=DURATION_S)
+        path = out_dir / f"session-{i:03d}-{sim_task}-{side}.csv"
+        write_session_csv(path, sim.recording)
+        sessions.append({"index": i, "path": path, "side": side, "task": api_task, "sim_task": sim_task,
+                         "bytes": path.read_bytes()})
+    return sessions
+
+
+def percentile(values: list[float], q: float) -> float:
+    """Linear-interpolated percentile (q in 0..100) of a non-empty list."""
+    xs = sorted(values)
+    k = (len(xs) - 1) * q / 100.0
+    lo, hi = int(k), min(int(k) + 1, len(xs) - 1)
+    return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
+
+
+def parse_time(s: str | None) -> datetime | None:
+    return datetime.fromisoformat(s) if s else None
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, default=50, help="sessions to upload (default 50)")
+    p.add_argument("--concurrency", type=int, default=50, help="uploads in flight at once (default 50)")
+    p.add_argument("--workers", type=int, default=0,
+                   help="extra `genulab worker` processes besides the server's embedded one (default 0)")
+    p.add_argument("--timeout", type=float, default=1800.0, help="give up waiting for analyses after this, s")
+    p.add_argument("--keep", action="store_true", help="keep the temporary data dir and logs")
+    args = p.parse_args(argv)
+    if args.n < 1 or args.concurrency < 1 or args.workers < 0:
+        p.error("--n and --concurrency must be ≥ 1, --workers ≥ 0")
+
+    tmp = Path(tempfile.mkdtemp(prefix="genulab-load-"))
+    data = tmp / "data"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GENULAB_")}
+    env.update({"GENULAB_DATA_DIR": str(data), "GENULAB_DEMO": "false", "PYTHONUNBUFFERED": "1"})
+    load = os.getloadavg()
+    print(f"genulab load bench: {args.n} uploads of {DURATION_S:.0f} s simulated sessions (120 Hz), "
+          f"{args.concurrency} at a time; SQLite + SQLite queue in a fresh data dir; analysis: the server's "
+          f"embedded worker + {args.workers} `genulab worker` process(es)")
+    print(f"machine: {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+
+    t = time.monotonic()
+    sim_dir = tmp / "sessions"
+    sim_dir.mkdir()
+    sessions = simulate_sessions(args.n, sim_dir)
+    sizes = [len(s["bytes"]) for s in sessions]
+    print(f"simulated {len(sessions)} sessions in {time.monotonic() - t:.1f} s "
+          f"({sum(sizes) / 1e6:.1f} MB, {statistics.mean(sizes) / 1e6:.2f} MB each); "
+          f"tasks {dict(Counter(s['sim_task'] for s in sessions))}")
+
+    r = subprocess.run([sys.executable, "-m", "backend.cli", "create-user", "--email", EMAIL, "--password",
+                        PASSWORD, "--clinic", CLINIC], cwd=ROOT, env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        print(f"create-user failed: {r.stderr}")
+        return 1
+
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    procs: list[Proc] = []
+    problems: list[str] = []
+    try:
+        server = Proc(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
+        procs.append(server)
+        for w in range(args.workers):
+            procs.append(Proc(["worker", "--workers", "1"], env, tmp / f"worker-{w + 1}.log"))
+        deadline = time.monotonic() + 120
+        while True:
+            if server.proc.poll() is not None:
+                print(f"genulab serve exited ({server.proc.returncode}):\n{server.tail()}")
+                return 1
+            try:
+                if httpx.get(base + "/api/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                print(f"genulab serve did not answer within 120 s:\n{server.tail()}")
+                return 1
+            time.sleep(0.2)
+
+        limits = httpx.Limits(max_connections=args.concurrency + 4, max_keepalive_connections=args.concurrency + 4)
+        client = httpx.Client(base_url=base, timeout=httpx.Timeout(600.0, connect=30.0), limits=limits)
+        client.post("/api/auth/login", json={"email": EMAIL, "password": PASSWORD}).raise_for_status()
+        csrf = {"X-CSRF-Token": client.cookies["csrftoken"]}
+        patients = []
+        for k in range(PATIENTS):
+            rp = client.post("/api/patients", json={"display_name": f"Load Patient {k + 1}"}, headers=csrf)
+            rp.raise_for_status()
+            patients.append(rp.json()["id"])
+
+        statuses: Counter = Counter()
+
+        def upload(s: dict) -> dict:
+            pid = patients[s["index"] % PATIENTS]
+            t0 = time.monotonic()
+            try:
+                resp = client.post(f"/api/patients/{pid}/sessions", headers=csrf,
+                                   files=[("files", (s["path"].name, s["bytes"], "text/csv"))],
+                                   data={"side": s["side"], "task": s["task"]})
+            except httpx.HTTPError as exc:
+                return {"index": s["index"], "status": None, "latency": time.monotonic() - t0, "error": repr(exc)}
+            out = {"index": s["index"], "status": resp.status_code, "latency": time.monotonic() - t0,
+                   "end": time.monotonic()}
+            if resp.status_code == 201:
+                out["session_id"] = resp.json()["id"]
+            else:
+                out["error"] = resp.text[:300]
+            return out
+
+        print(f"uploading {args.n} sessions, {args.concurrency} at a time …", flush=True)
+        t_start = time.monotonic()
+        with ThreadPoolExecutor(max_workers=args.concurrency) as pool:
+            results = list(pool.map(upload, sessions))
+        t_uploaded = time.monotonic()
+        for res in results:
+            statuses[res["status"]] += 1
+            if res["status"] != 201:
+                problems.append(f"upload {res['index']}: {res['status']} {res.get('error', '')}")
+        created = {res["session_id"] for res in results if "session_id" in res}
+        latencies = [res["latency"] for res in results if res["status"] == 201]
+        n5xx = sum(c for code, c in statuses.items() if code is not None and code >= 500)
+
+        # wait for every analysis: one request per patient lists its sessions with their newest status
+        seen: dict[int, str] = {}
+        t_done = None
+        wait_deadline = time.monotonic() + args.timeout
+        while time.monotonic() < wait_deadline:
+            for pid in patients:
+                rp = client.get(f"/api/patients/{pid}")
+                statuses[rp.status_code] += 1
+                if rp.status_code >= 500:
+                    n5xx += 1
+                if rp.status_code == 200:
+                    for brief in rp.json()["sessions"]:
+                        seen[brief["id"]] = brief["status"]
+            if created and all(seen.get(sid) in ("done", "failed") for sid in created):
+                t_done = time.monotonic()
+                break
+            time.sleep(0.5)
+        if t_done is None:
+            pending = sorted(sid for sid in created if seen.get(sid) not in ("done", "failed"))
+            problems.append(f"{len(pending)} analyses not finished within {args.timeout:.0f} s: {pending[:10]}")
+
+        # read every created session back; server-side analysis times
+        started, finished, waits, runs, failed = [], [], [], [], []
+        for sid in sorted(created):
+            rs = client.get(f"/api/sessions/{sid}")
+            statuses[rs.status_code] += 1
+            if rs.status_code >= 500:
+                n5xx += 1
+            if rs.status_code != 200:
+                problems.append(f"session {sid}: GET {rs.status_code}")
+                continue
+            a = rs.json()["analysis"]
+            if a["status"] == "failed":
+                failed.append(sid)
+                problems.append(f"session {sid}: analysis failed: {a['error_message']}")
+            req, st, fin = parse_time(a["requested_at"]), parse_time(a["started_at"]), parse_time(a["finished_at"])
+            if st and fin:
+                started.append(st)
+                finished.append(fin)
+                waits.append((st - req).total_seconds())
+                runs.append((fin - st).total_seconds())
+        stored = sum(pt["session_count"] for pt in client.get("/api/patients").json() if pt["id"] in patients)
+        done = sum(1 for sid in created if seen.get(sid) == "done")
+        client.close()
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
+
+    if n5xx:
+        problems.insert(0, f"{n5xx} responses were 5xx")
+    if stored != args.n:
+        problems.append(f"{stored} sessions stored, expected {args.n}")
+    for proc in procs:
+        log = proc.log_path.read_text(errors="replace")
+        if "Traceback" in log:
+            problems.append(f"traceback in {proc.log_path.name}")
+
+    print()
+    print(f"HTTP statuses (uploads, polling, read-back): {dict(sorted(statuses.items(), key=lambda kv: str(kv[0])))}")
+    print(f"5xx responses:             {n5xx}")
+    print(f"sessions stored:           {stored} of {args.n} (read back: {len(created)}; analysed done {done}, "
+          f"failed {len(failed)})")
+    if latencies:
+        p50, p95 = percentile(latencies, 50), percentile(latencies, 95)
+        print(f"upload latency:            p50 {p50:.2f} s, p95 {p95:.2f} s, max {max(latencies):.2f} s  "
+              f"({len(latencies)} uploads)")
+    print(f"all uploads answered:      {t_uploaded - t_start:.1f} s after the first was sent")
+    if t_done is not None:
+        wall = t_done - t_start
+        print(f"all analysed:              {wall:.1f} s after the first upload was sent "
+              f"({t_done - t_uploaded:.1f} s after the last upload answered)")
+        print(f"analyses per minute:       {done / wall * 60:.1f} (wall clock, first upload → last analysis)")
+    if len(started) >= 2:
+        span = (max(finished) - min(started)).total_seconds()
+        if span > 0:
+            print(f"analyses per minute:       {len(finished) / span * 60:.1f} (server: first start → last finish, "
+                  f"{span:.1f} s)")
+        print(f"per analysis (server):     queue wait mean {statistics.mean(waits):.1f} s (max {max(waits):.1f} s), "
+              f"run time mean {statistics.mean(runs):.2f} s (min {min(runs):.2f}, max {max(runs):.2f} s)")
+    load = os.getloadavg()
+    print(f"load average after:        {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    if problems:
+        print(f"PROBLEMS ({len(problems)}):")
+        for line in problems[:30]:
+            print(f"  {line}")
+        print(f"logs kept in {tmp}")
+        return 1
+    print(f"OK: zero 5xx, all {args.n} sessions stored and analysed")
+    if args.keep:
+        print(f"data dir and logs kept in {tmp}")
+    else:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
