@@ -84,6 +84,11 @@ class SessionOut(BaseModel):
     result: AnalysisOut | None = Field(description="the analysis whose angles are served (newest done one)")
     warnings: list[str] = Field(description="warnings of the served result, in plain words")
     quality: dict | None = None
+    clinician_note: str = ""
+
+
+class SessionPatch(BaseModel):
+    clinician_note: str | None = Field(None, max_length=5000, description="free text printed on the report")
 
 
 class SessionBrief(BaseModel):

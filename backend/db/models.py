@@ -109,6 +109,7 @@ class RecordingSession(Base):
     uploaded_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
     source: Mapped[str] = mapped_column(String(500), default="")
     parse_warnings: Mapped[list] = mapped_column(JSON, default=list)
+    clinician_note: Mapped[str] = mapped_column(Text, default="", server_default="")   # printed on the report
     deleted_at: Mapped[datetime | None] = mapped_column(UTC)
     deleted_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
     current_analysis_id: Mapped[int | None] = mapped_column(

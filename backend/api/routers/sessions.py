@@ -10,7 +10,7 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from sqlalchemy import select
 
 from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_address
-from backend.api.schemas import AnalysisOut, AnglesOut, FileOut, SessionCreated, SessionOut
+from backend.api.schemas import AnalysisOut, AnglesOut, FileOut, SessionCreated, SessionOut, SessionPatch
 from backend.db.models import Analysis, RecordingSession, utcnow
 from backend.formats.angles_csv import ANGLE_COLUMNS, write_angles_csv
 from backend.services import audit
@@ -49,7 +49,7 @@ def session_out(db, sess: RecordingSession) -> SessionOut:
         status=newest.status, progress_pct=newest.progress_pct, analysis=analysis_out(newest),
         result=analysis_out(result) if result else None,
         warnings=list(result.warnings or []) if result else [],
-        quality=result.quality if result else None)
+        quality=result.quality if result else None, clinician_note=sess.clinician_note or "")
 
 
 def _result_or_409(db, sess: RecordingSession) -> tuple[Analysis, dict]:
@@ -71,6 +71,18 @@ def get_session(session_id: RowId, request: Request, user: CurrentUser, db: DbDe
                  client=client_address(request))
     db.commit()
     return out
+
+
+@router.patch("/sessions/{session_id}", response_model=SessionOut)
+def patch_session(session_id: RowId, body: SessionPatch, request: Request, user: CurrentUser, db: DbDep) -> SessionOut:
+    """Change what the clinician may change after the upload: the free-text note (printed on the report)."""
+    sess = get_session_or_404(db, user, session_id)
+    if body.clinician_note is not None:
+        sess.clinician_note = body.clinician_note
+        audit.record(db, user, "session_note_changed", patient_id=sess.patient_id, session_id=sess.id,
+                     client=client_address(request))
+    db.commit()
+    return session_out(db, sess)
 
 
 @router.get("/sessions/{session_id}/angles", response_model=AnglesOut,

@@ -197,3 +197,16 @@ def test_reanalysis_keeps_the_old_result_until_done(alice: Api, lunge_csv: bytes
     after = alice.wait_analysed(sid)
     assert after["result"]["id"] == new and after["status"] == "done"
     assert alice.get(f"/api/sessions/{sid}/angles").json()["analysis_id"] == new
+
+
+def test_clinician_note(alice: Api, bob: Api, lunge_csv: bytes):
+    pid = alice.create_patient("Noted")
+    sid = alice.upload(pid, [("lunge.csv", lunge_csv)]).json()["id"]
+    r = alice.http.patch(f"/api/sessions/{sid}", json={"clinician_note": "Pain at 80° flexion."},
+                         headers={"X-CSRF-Token": alice.http.cookies["csrftoken"]})
+    assert r.status_code == 200 and r.json()["clinician_note"] == "Pain at 80° flexion."
+    assert alice.get(f"/api/sessions/{sid}").json()["clinician_note"] == "Pain at 80° flexion."
+    assert alice.http.patch(f"/api/sessions/{sid}", json={"clinician_note": "x"}).status_code == 403
+    assert bob.http.patch(f"/api/sessions/{sid}", json={"clinician_note": "x"},
+                          headers={"X-CSRF-Token": bob.http.cookies["csrftoken"]}).status_code == 404
+    assert alice.get(f"/api/sessions/{sid}").json()["clinician_note"] == "Pain at 80° flexion."
