@@ -73,12 +73,26 @@ export async function render(view, [sessionId], ctx) {
       await api('DELETE', `/api/sessions/${s.id}`);
       location.hash = `#/patients/${s.patient_id}`;
     } }, 'Delete'));
+  const note = h('textarea', { id: 'clinician-note', rows: 3, maxlength: 5000, 'aria-label': 'Clinician note' });
+  note.value = s.clinician_note || '';
+  const noteState = h('span', { id: 'clinician-note-state', class: 'small muted' });
+  const saveNote = h('button', { id: 'clinician-note-save', type: 'button', class: 'secondary', onclick: async () => {
+    saveNote.disabled = true;
+    try {
+      await api('PATCH', `/api/sessions/${s.id}`, { clinician_note: note.value });
+      noteState.textContent = 'Saved.';
+    } catch (err) { noteState.textContent = `Not saved: ${err.message}`; }
+    finally { saveNote.disabled = false; }
+  } }, 'Save note');
+  note.addEventListener('input', () => { noteState.textContent = 'Not saved yet.'; });
   const plotDivs = PLOTS.map(([, id]) => h('div', { id, class: 'plot', role: 'img', 'aria-label': id.replace('plot-', '') + ' over time' }));
   view.append(rerun || '', h('section', { class: 'card' }, h('h2', {}, 'What to know about this recording'), warnings,
     h('details', { id: 'quality-summary' }, h('summary', {}, 'Quality summary (for the curious)'), qualityList(s.quality))),
   h('section', { class: 'card' }, h('h2', {}, 'Knee angles'), actions,
     h('p', { class: 'small muted' }, 'Shaded: ±2 standard deviations of the estimate. Zoom one plot and the others follow.'),
-    h('div', { class: 'plots' }, plotDivs)));
+    h('div', { class: 'plots' }, plotDivs)),
+  h('section', { class: 'card' }, h('h2', {}, h('label', { for: 'clinician-note' }, 'Clinician note (printed on the report)')),
+    note, h('p', { class: 'toolbar' }, saveNote, noteState)));
 
   const angles = await api('GET', `/api/sessions/${s.id}/angles`);
   if (!ctx.isCurrent()) return;
