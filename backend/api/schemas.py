@@ -133,6 +133,7 @@ class AnglesOut(BaseModel):
     analysis_id: int
     estimator_version: str | None
     side: Side
+    step: int = Field(1, description="every step-th sample is returned (see max_points); 1 = all")
     time_s: list[float]
     flexion_deg: list[float]
     flexion_sd_deg: list[float]

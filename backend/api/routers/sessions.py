@@ -6,7 +6,10 @@ import logging
 import tempfile
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException, Request, Response
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 from sqlalchemy import select
 
 from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_address
@@ -87,14 +90,22 @@ def patch_session(session_id: RowId, body: SessionPatch, request: Request, user:
 
 @router.get("/sessions/{session_id}/angles", response_model=AnglesOut,
             responses={409: {"description": "no finished analysis yet"}})
-def get_angles(session_id: RowId, request: Request, user: CurrentUser, db: DbDep) -> AnglesOut:
+def get_angles(session_id: RowId, request: Request, user: CurrentUser, db: DbDep,
+               max_points: Annotated[int | None, Query(ge=100, le=10_000_000, description=(
+                   "return every k-th sample (k = ceil(n / max_points)) and the last one; default: all"))] = None,
+               ) -> AnglesOut:
     sess = get_session_or_404(db, user, session_id)
     a, arrays = _result_or_409(db, sess)
+    n = arrays["time_s"].shape[0]
+    step = max(1, -(-n // max_points)) if max_points else 1
+    if step > 1:
+        idx = np.unique(np.r_[np.arange(0, n, step), n - 1])
+        arrays = {c: v[idx] for c, v in arrays.items()}
     audit.record(db, user, "angles_viewed", patient_id=sess.patient_id, session_id=sess.id,
                  client=client_address(request))
     db.commit()
     return AnglesOut(session_id=sess.id, analysis_id=a.id, estimator_version=a.estimator_version,
-                     side=sess.side, **{c: arrays[c].tolist() for c in ANGLE_COLUMNS})
+                     side=sess.side, step=step, **{c: arrays[c].tolist() for c in ANGLE_COLUMNS})
 
 
 @router.get("/sessions/{session_id}/angles.csv", response_class=Response,

@@ -1,5 +1,5 @@
 import { api, ApiError } from '../api.js';
-import { anglePlot, COLORS, cyclesPlot, linkPlots } from '../plots.js';
+import { anglePlot, COLORS, cyclesPlot, linkPlots, MAX_POINTS } from '../plots.js';
 import { fmt, fmtDate, h, sleep, statusBadge } from '../ui.js';
 import { ANGLE_WORDS, clinicianWarning, METRIC_WORDS, STATUS_WORDS, TASK_WORDS } from '../words.js';
 
@@ -94,7 +94,7 @@ export async function render(view, [sessionId], ctx) {
   h('section', { class: 'card' }, h('h2', {}, h('label', { for: 'clinician-note' }, 'Clinician note (printed on the report)')),
     note, h('p', { class: 'toolbar' }, saveNote, noteState)));
 
-  const angles = await api('GET', `/api/sessions/${s.id}/angles`);
+  const angles = await api('GET', `/api/sessions/${s.id}/angles?max_points=${MAX_POINTS}`);
   if (!ctx.isCurrent()) return;
   const color = COLORS[s.side] || COLORS.right;
   await Promise.all(PLOTS.map(([angle], i) => anglePlot(plotDivs[i], angles.time_s, angles[`${angle}_deg`],

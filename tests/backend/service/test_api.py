@@ -37,6 +37,11 @@ def test_upload_poll_angles_equal_cli(alice: Api, lunge_csv: bytes, tmp_path):
     for col, values in ref.items():
         np.testing.assert_allclose(angles[col], values, rtol=1e-8, atol=1e-7, err_msg=col)
     assert np.ptp(angles["flexion_deg"]) > 30        # a lunge, not a flat line
+    thin = alice.get(f"/api/sessions/{created['id']}/angles", params={"max_points": 500}).json()
+    n = len(ref["time_s"])
+    k = -(-n // 500)
+    assert thin["step"] == k and thin["time_s"][:3] == [ref["time_s"][0], ref["time_s"][k], ref["time_s"][2 * k]]
+    assert thin["time_s"][-1] == ref["time_s"][-1] and len(thin["time_s"]) <= 501
 
     csv = alice.get(f"/api/sessions/{created['id']}/angles.csv")
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
