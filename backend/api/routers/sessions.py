@@ -42,6 +42,10 @@ def analysis_out(a: Analysis) -> AnalysisOut:
 def session_out(db, sess: RecordingSession) -> SessionOut:
     newest = db.scalar(select(Analysis).where(Analysis.session_id == sess.id).order_by(Analysis.id.desc())
                        .limit(1))
+    # re-read the session *after* the analysis: a worker commits "done" and current_analysis_id together,
+    # so reading in this order never shows a done analysis without its result (each statement may see a
+    # newer snapshot than the one before)
+    db.refresh(sess, attribute_names=["current_analysis_id"])
     result = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
     return SessionOut(
         id=sess.id, patient_id=sess.patient_id, format=sess.format, side=sess.side, task=sess.task,

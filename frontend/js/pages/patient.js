@@ -60,7 +60,7 @@ export async function render(view, [patientId], ctx) {
       h('td', { class: 'num' }, cmp.right ? `${fmt(cmp.right.mean[m])} ± ${fmt(cmp.right.sd[m])}` : '–'),
       h('td', { class: 'num' }, cmp.left ? `${fmt(cmp.left.mean[m])} ± ${fmt(cmp.left.sd[m])}` : '–'),
       h('td', { class: 'num' }, fmt(cmp.difference_right_minus_left[m])),
-      h('td', { class: 'num' }, m in cmp.symmetry_index_pct ? fmt(cmp.symmetry_index_pct[m]) : 'n/a')))));
+      h('td', { class: 'num' }, m in cmp.symmetry_index_pct ? fmt(cmp.symmetry_index_pct[m]) : 'n/a'))));
     note.textContent = `Symmetry index: ${cmp.symmetry_definition}; given for magnitudes only (n/a for signed angles near 0°). Newest analysed session of each leg.`;
     await draw();
   }
