@@ -23,9 +23,9 @@ export const STATUS_WORDS = {
 
 export const TASK_WORDS = { lunge: 'Lunge', squat: 'Squat', gait: 'Walking', other: 'Other' };
 export const ANGLE_WORDS = {
-  flexion: { title: 'Flexion / extension', axis: 'flexion (+) / extension (−), °' },
-  varus: { title: 'Varus / valgus', axis: 'varus (+) / valgus (−), °' },
-  internal_rotation: { title: 'Internal / external rotation', axis: 'internal (+) / external (−), °' },
+  flexion: { title: 'Flexion / extension', axis: 'flex + / ext −, °' },
+  varus: { title: 'Varus / valgus', axis: 'varus + / valgus −, °' },
+  internal_rotation: { title: 'Internal / external rotation', axis: 'int + / ext −, °' },
 };
 
 export const METRIC_WORDS = {

@@ -27,7 +27,7 @@ export async function render(view, [sessionId], ctx) {
   view.append(
     h('p', { class: 'small' }, h('a', { href: `#/patients/${s.patient_id}` }, '← Patient')),
     h('h1', { id: 'session-title' }, title, ' ', status),
-    h('dl', { id: 'session-meta', class: 'kv' },
+    h('dl', { id: 'session-meta', class: 'kv meta' },
       h('dt', {}, 'Recorded'), h('dd', {}, fmtDate(s.recorded_at || s.uploaded_at)),
       h('dt', {}, 'Duration'), h('dd', {}, `${fmt(s.duration_s, 1)} s at ${fmt(s.sampling_rate_hz, 0)} Hz`),
       h('dt', {}, 'Sensors'), h('dd', {}, `thigh ${s.thigh_id || '–'}, shank ${s.shank_id || '–'} (${s.format})`),
@@ -86,13 +86,16 @@ export async function render(view, [sessionId], ctx) {
   } }, 'Save note');
   note.addEventListener('input', () => { noteState.textContent = 'Not saved yet.'; });
   const plotDivs = PLOTS.map(([, id]) => h('div', { id, class: 'plot', role: 'img', 'aria-label': id.replace('plot-', '') + ' over time' }));
-  view.append(rerun || '', h('section', { class: 'card' }, h('h2', {}, 'What to know about this recording'), warnings,
-    h('details', { id: 'quality-summary' }, h('summary', {}, 'Quality summary (for the curious)'), qualityList(s.quality))),
-  h('section', { class: 'card' }, h('h2', {}, 'Knee angles'), actions,
-    h('p', { class: 'small muted' }, 'Shaded: ±2 standard deviations of the estimate. Zoom one plot and the others follow.'),
-    h('div', { class: 'plots' }, plotDivs)),
-  h('section', { class: 'card' }, h('h2', {}, h('label', { for: 'clinician-note' }, 'Clinician note (printed on the report)')),
-    note, h('p', { class: 'toolbar' }, saveNote, noteState)));
+  // the curves first (they must be visible at 1366×768); warnings right above them only when there are any
+  view.append(rerun || '',
+    s.warnings.length ? h('section', { class: 'card', id: 'warnings-card' }, h('h2', {}, 'What to know about this recording'), warnings) : '',
+    h('section', { class: 'card' }, h('div', { class: 'toolbar' }, h('h2', { style: 'margin:0;flex:1' }, 'Knee angles'), actions),
+      h('p', { class: 'small muted' }, 'Shaded: ±2 standard deviations of the estimate. Zoom one plot and the others follow.'),
+      h('div', { class: 'plots' }, plotDivs)),
+    s.warnings.length ? '' : h('section', { class: 'card' }, warnings),
+    h('details', { id: 'quality-summary', class: 'card' }, h('summary', {}, 'Quality summary (for the curious)'), qualityList(s.quality)),
+    h('section', { class: 'card' }, h('h2', {}, h('label', { for: 'clinician-note' }, 'Clinician note (printed on the report)')),
+      note, h('p', { class: 'toolbar' }, saveNote, noteState)));
 
   const angles = await api('GET', `/api/sessions/${s.id}/angles?max_points=${MAX_POINTS}`);
   if (!ctx.isCurrent()) return;
