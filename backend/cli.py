@@ -20,10 +20,16 @@ class CliInputError(Exception):
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from backend.formats.open_csv import write_session_csv, write_truth_csv
-    from estimator.simulate import simulate
+    from estimator.simulate import StandingPose, simulate
 
-    sim = simulate(args.task, side=args.side, noise=args.noise, mount=args.mount, seed=args.seed,
-                   rate_hz=args.rate, soft_tissue=args.soft_tissue, duration_s=args.duration)
+    standing = None
+    if args.standing_flexion or args.standing_varus:
+        standing = StandingPose(flexion_deg=args.standing_flexion, varus_deg=args.standing_varus)
+    try:
+        sim = simulate(args.task, side=args.side, noise=args.noise, mount=args.mount, seed=args.seed,
+                       rate_hz=args.rate, soft_tissue=args.soft_tissue, duration_s=args.duration, standing=standing)
+    except ValueError as exc:
+        raise CliInputError(str(exc)) from None
     write_session_csv(args.out, sim.recording)
     if args.truth:
         write_truth_csv(args.truth, sim.truth)
@@ -48,6 +54,14 @@ def _read_input(args: argparse.Namespace):
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     # read (and reject bad input) before importing the science, so errors come fast
+    alignment = None
+    if args.alignment:
+        from backend.photo.alignment_file import read_alignment
+
+        alignment, _ = read_alignment(args.alignment)
+        if alignment.side != args.side:
+            raise CliInputError(f"{args.alignment}: the photo alignment is of the {alignment.side} leg, "
+                                f"but --side is {args.side}")
     recording = _read_input(args)
     for w in recording.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -55,7 +69,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from backend.formats.angles_csv import write_angles_csv
     from estimator.analysis import analyze
 
-    kin = analyze(recording, side=args.side)
+    kin = analyze(recording, side=args.side, alignment=alignment)
     write_angles_csv(args.out, kin)
     if args.summary:
         Path(args.summary).write_text(json.dumps(kin.quality.to_dict(), indent=2))
@@ -63,6 +77,53 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         if w not in recording.warnings:
             print(f"warning: {w}", file=sys.stderr)
     print(_summary_table(kin))
+    q = kin.quality
+    if q.standing_angles_deg is not None:
+        f, v, r = q.standing_angles_deg
+        how = "photo alignment" if q.calibration == "photo" else "default calibration: 0 by construction"
+        print(f"standing: flexion {f:.1f}°, varus {v:.1f}°, internal rotation {r:.1f}° ({how})")
+    return EXIT_OK
+
+
+def _cmd_align(args: argparse.Namespace) -> int:
+    from backend.photo.alignment_file import write_alignment
+    from backend.photo.errors import PhotoError
+    from backend.photo.palette import parse_palette
+    from backend.photo.pipeline import align_photos, analyse_photo, problems_message
+
+    try:
+        palette = parse_palette(args.palette)
+        results = []
+        for view, path, roll in (("side", args.side_photo, args.side_roll), ("front", args.front_photo, args.front_roll)):
+            data = Path(path).read_bytes()
+            results.append(analyse_photo(data, view, args.leg, name=f"{view} photo {path}", file=Path(path).name,
+                                         facing=args.facing if view == "side" else None, roll_deg=roll,
+                                         palette=palette))
+    except PhotoError as exc:
+        raise CliInputError(str(exc)) from None
+    except IsADirectoryError as exc:
+        raise CliInputError(f"{exc.filename}: is a directory, not a photo") from None
+    if args.annotated_dir:
+        out = Path(args.annotated_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for r in results:
+            (out / f"{r.view}_annotated.jpg").write_bytes(r.annotated)
+    side, front = results
+    if not (side.ok and front.ok):
+        where = f" (annotated images in {args.annotated_dir})" if args.annotated_dir else \
+            " (--annotated-dir DIR shows what was found)"
+        raise CliInputError(problems_message(results) + where)
+    doc = align_photos(side, front, args.leg)
+    write_alignment(args.out, doc)
+    for note in doc["notes"]:
+        print(f"note: {note}", file=sys.stderr)
+    print(f"{'segment':<8}{'sagittal °':>12}{'frontal °':>11}{'confidence':>12}")
+    for seg in ("thigh", "shank"):
+        d = doc[seg]
+        print(f"{seg:<8}{d['sagittal_tilt_deg']:12.1f}{d['frontal_tilt_deg']:11.1f}{d['confidence']:12.2f}")
+    st = doc["standing_angles_deg"]
+    print(f"standing knee from the photos: flexion {st['flexion']:.1f}°, varus {st['varus']:.1f}°")
+    print(f"wrote {args.out}")
     return EXIT_OK
 
 
@@ -119,6 +180,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from backend.report.cli import ReportInputError, run
+
+    try:
+        return run(args)
+    except ReportInputError as exc:
+        raise CliInputError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="genulab", description="Knee kinematics from two IMUs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -137,6 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--rate", type=float, default=120.0, help="output rate, Hz")
     s.add_argument("--duration", type=float, default=None, help="seconds (default per task)")
+    s.add_argument("--standing-flexion", type=float, default=0.0, metavar="DEG",
+                   help="knee flexion in the standing pose (a flexion contracture), degrees")
+    s.add_argument("--standing-varus", type=float, default=0.0, metavar="DEG",
+                   help="knee varus in the standing pose (valgus < 0), degrees")
     s.add_argument("--out", required=True)
     s.add_argument("--truth")
     s.set_defaults(func=_cmd_simulate)
@@ -146,12 +220,35 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--side", required=True, choices=["right", "left"])
     a.add_argument("--out", required=True)
     a.add_argument("--summary")
+    a.add_argument("--alignment", metavar="JSON",
+                   help="photo alignment from 'genulab align' (the standing pose then keeps its real angles)")
     a.set_defaults(func=_cmd_analyze)
+
+    al = sub.add_parser("align", help="segment tilts from a side and a front photo with coloured skin markers")
+    al.add_argument("--leg", required=True, choices=["right", "left"], help="the measured leg")
+    al.add_argument("--side-photo", required=True, metavar="JPG", help="photo from the lateral side of the leg")
+    al.add_argument("--front-photo", required=True, metavar="JPG", help="photo from the front")
+    al.add_argument("--out", required=True, metavar="JSON", help="the alignment file to write")
+    al.add_argument("--annotated-dir", metavar="DIR", help="write side_annotated.jpg and front_annotated.jpg here")
+    al.add_argument("--facing", choices=["right", "left"],
+                    help="the image edge the patient faces in the side photo (default: right leg right, left leg left)")
+    al.add_argument("--side-roll", type=float, metavar="DEG",
+                    help="camera roll of the side photo (true down's angle from the image's down, counter-clockwise "
+                         "on screen); default: the image vertical is true vertical")
+    al.add_argument("--front-roll", type=float, metavar="DEG", help="camera roll of the front photo")
+    al.add_argument("--palette", metavar="SPEC",
+                    help="marker colours, e.g. hip=blue,knee=green,ankle=magenta (names or hue ranges START-END°)")
+    al.set_defaults(func=_cmd_align)
 
     c = sub.add_parser("convert", help="write any supported input (Xsens exports, …) as an open-CSV session")
     _input_arguments(c)
     c.add_argument("--out", required=True, help="the open-CSV session to write")
     c.set_defaults(func=_cmd_convert)
+
+    rp = sub.add_parser("report", help="a PDF knee kinematics report from a session file (no service needed)")
+    from backend.report.cli import add_report_arguments
+    add_report_arguments(rp)
+    rp.set_defaults(func=_cmd_report)
 
     from backend.devices.commands import add_device_commands   # record, fake-device (live Xsens devices)
     add_device_commands(sub)

@@ -12,6 +12,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     GENULAB_DATA_DIR=/data \
     NUMBA_CACHE_DIR=/home/genulab/.cache/numba
 
+# WeasyPrint (PDF reports) needs pango; OpenCV headless needs libglib (photo alignment)
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libpango-1.0-0 libpangoft2-1.0-0 libglib2.0-0 \
+ && rm -rf /var/lib/apt/lists/*
+
 # an unprivileged user owning nothing but its home (numba's compiled-code cache) and the data volume
 RUN groupadd --system --gid 10001 genulab \
  && useradd --system --uid 10001 --gid genulab --home-dir /home/genulab --create-home \

@@ -5,6 +5,11 @@ in both sensor frames → smoother pass 1 (axis constraint loose and constant) �
 (flexion positive) and build the standing-pose segment frames → smoother pass 2 (axis constraint tight
 near extension, loose when flexed, driven by the pass-1 flexion) → Cardan angles with delta-method
 uncertainty.
+
+With a photo alignment (:mod:`estimator.alignment`) only the last step changes: the segment frames take
+their long axes from the photo tilts instead of gravity, so the smoothed sensor orientations — and with
+them the motion — are exactly those of the default calibration, re-expressed in the patient's real
+standing frames.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import numpy as np
 
 from estimator import __version__
 from estimator import quaternion as qt
+from estimator.alignment import PhotoAlignment, segment_frames
 from estimator.angles import knee_angles, knee_angles_jacobian
 from estimator.calibration import segment_frame_with_fallback
 from estimator.conditioning import angular_acceleration, find_standing_window, lowpass
@@ -95,6 +101,11 @@ class QualitySummary:
     standing_found: bool
     flexion_range_deg: float
     warnings: tuple[str, ...] = field(default=())
+    # "standing" (long axes = gravity in the standing window: all angles 0 there) or "photo" (long axes
+    # from the photo tilts, estimator.alignment); the mean (flexion, varus, internal rotation) in degrees
+    # over the standing window
+    calibration: str = "standing"
+    standing_angles_deg: tuple[float, float, float] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -174,15 +185,21 @@ def relative_segment_rotation(q_world_thigh_sensor, q_world_shank_sensor, q_thig
 
 
 def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSettings | None = None,
-            progress: ProgressCallback | None = None) -> KneeKinematics:
+            progress: ProgressCallback | None = None, alignment: PhotoAlignment | None = None) -> KneeKinematics:
     """Knee angles with uncertainty from a thigh/shank recording.
 
     recording : :class:`Recording` in SI units; side : "right" or "left" (only the signs of varus and
     internal rotation depend on it).  ``progress(stage, fraction)`` is called as stages complete.
-    Raises :class:`estimator.recording.RecordingError` for implausible input.
+    alignment : optional photo tilts of the same leg, taken during the quiet standing at the start; the
+        segment long axes then come from them (docs/method.md §2a) and the standing pose keeps its real
+        angles.  Without it (default) all angles are 0 in that standing.
+    Raises :class:`estimator.recording.RecordingError` for implausible input, ValueError for a side or an
+    alignment of the other leg.
     """
     if side not in ("right", "left"):
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")
+    if alignment is not None and alignment.side != side:
+        raise ValueError(f"the photo alignment is of the {alignment.side} leg, the analysis of the {side} leg")
     s = settings or EstimatorSettings()
     report = progress or (lambda stage, fraction: None)
     check_plausible(recording)
@@ -287,6 +304,20 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         warnings.append("the knee axis was vertical in the neutral pose (not a standing knee): only the "
                         "flexion angle is meaningful, and without gravity along it, it drifts like a gyro "
                         "integral; varus/valgus and rotation are not reported reliably")
+    calibration = "standing"
+    if alignment is not None:
+        if vertical_axis:
+            warnings.append("the photo alignment was not used: the knee axis was vertical in the neutral pose, "
+                            "so the photos' tilts cannot be placed; angles are relative to that pose")
+        else:
+            # Only the segment frames change: pass 2 above (its axis-constraint schedule included) ran on the
+            # default frames, so the smoothed sensor orientations are identical with and without photos.
+            up_a, up_b = _unit(grav_a[st].mean(axis=0)), _unit(grav_b[st].mean(axis=0))
+            seg_a, seg_b = segment_frames(joint.axis_thigh, up_a, joint.axis_shank, up_b, alignment)
+            calibration = "photo"
+            if not standing.found_standing:
+                warnings.append("photo alignment: no quiet standing was found, so the sensors' gravity comes from "
+                                "the quietest 1 s; the photos must show that posture for the angles to be right")
 
     # 6. angles and their uncertainty
     q_ts = relative_segment_rotation(pass2.q_world_thigh, pass2.q_world_shank, seg_a, seg_b)
@@ -305,6 +336,11 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     # only ever widens: a good fit cannot show errors the constraint does not see (e.g. the axis)
     variance_factor = float(np.clip((max(misfit, 1e-6) / s.misfit_reference) ** s.misfit_exponent, 1.0, 30.0))
     sd = s.uncertainty_scale * variance_factor * _angle_sd(q_ts, pass2, seg_b, side)
+    if calibration == "photo":
+        # the photo measurement is one constant error for the whole recording; flexion ≈ thigh − shank
+        # sagittal tilt, varus ≈ shank − thigh frontal tilt (estimator.alignment), so their variances add
+        sd = np.sqrt(sd**2 + np.array([alignment.thigh.sagittal_sd**2 + alignment.shank.sagittal_sd**2,
+                                       alignment.thigh.frontal_sd**2 + alignment.shank.frontal_sd**2, 0.0]))
     flex_range = float(np.ptp(flex) / DEG)
     hinge_misfit = joint.gyro_residual_rms / max(joint.excitation_thigh, joint.excitation_shank, 1e-9)
     if hinge_misfit > s.hinge_misfit_warning:
@@ -323,7 +359,9 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         axis_gyro_residual_rad_s=joint.gyro_residual_rms, center_acc_residual_m_s2=joint.acc_residual_rms,
         excitation_thigh_rad_s=joint.excitation_thigh, excitation_shank_rad_s=joint.excitation_shank,
         standing_window_s=(float(recording.time_s[standing.start]), float(recording.time_s[standing.stop - 1])),
-        standing_found=bool(standing.found_standing), flexion_range_deg=flex_range, warnings=tuple(warnings))
+        standing_found=bool(standing.found_standing), flexion_range_deg=flex_range, warnings=tuple(warnings),
+        calibration=calibration,
+        standing_angles_deg=tuple(float(np.mean(a[st]) / DEG) for a in (flex, var, rot)))
     report("angles", 1.0)
     return KneeKinematics(
         time_s=recording.time_s.copy(), flexion_deg=flex / DEG, flexion_sd_deg=sd[:, 0] / DEG,

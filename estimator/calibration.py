@@ -3,6 +3,11 @@
 Default (standing-pose) calibration, the contract of issue 2:
 Z = identified flexion axis (sign chosen so that flexion is positive), Y = gravity "up" measured during
 quiet standing, orthogonalised to Z, X = Y × Z.  Both legs use X anterior, Y superior, Z right.
+
+Photo alignment (issue 6, :mod:`estimator.alignment`, :func:`segment_frame_from_long_axis`): Y = the
+segment's long axis placed from its photo tilts (kept exactly), Z = flexion axis orthogonalised to Y,
+X = Y × Z, so the standing pose keeps its real angles.  The order matters: orthogonalising Y to Z, as the
+default does, would remove exactly the frontal-plane tilt (the varus) that the photos measured.
 """
 
 from __future__ import annotations
@@ -29,6 +34,25 @@ def segment_frame(joint_axis_sensor: np.ndarray, up_sensor: np.ndarray) -> np.nd
     y = y / ny
     x = np.cross(y, z)
     # columns are the segment axes in sensor coordinates → R_sensor_segment
+    return qt.from_matrix(np.stack([x, y, z], axis=1))
+
+
+def segment_frame_from_long_axis(joint_axis_sensor: np.ndarray, long_axis_sensor: np.ndarray) -> np.ndarray:
+    """``q_sensor_segment`` ``(4,)`` with the segment's long axis kept exactly.
+
+    ``long_axis_sensor`` (3,) (distal → proximal, sensor coordinates, any length) becomes +Y exactly;
+    ``joint_axis_sensor`` (3,) (the flexion axis, sign resolved) is orthogonalised to it and becomes +Z;
+    X = Y × Z (anterior).  Raises ValueError if the two are (nearly) parallel.
+    """
+    y = np.asarray(long_axis_sensor, float)
+    y = y / np.linalg.norm(y)
+    j = np.asarray(joint_axis_sensor, float)
+    z = j - np.dot(j, y) * y
+    nz = np.linalg.norm(z)
+    if nz < 0.2 * np.linalg.norm(j):
+        raise ValueError("flexion axis is nearly along the segment's long axis: cannot build the segment frame")
+    z = z / nz
+    x = np.cross(y, z)
     return qt.from_matrix(np.stack([x, y, z], axis=1))
 
 

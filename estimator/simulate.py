@@ -10,7 +10,9 @@ Frames (see also :mod:`estimator.angles`)
   ``g = (0, -GRAVITY, 0)``; specific force ``f = a - g`` (at rest the accelerometer reads +9.81 along up).
 * Segments (both legs): X anterior, Y superior, Z to the subject's right.  In the initial quiet standing
   every segment frame *is* the world frame (segments vertical, knee angles 0), which is what the
-  estimator's default standing calibration assumes.
+  estimator's default standing calibration assumes — unless a :class:`StandingPose` is given: then the
+  knee has that flexion (contracture) and varus throughout, on top of the task's motion, and the thigh that
+  inclination and adduction (hip-flexion and hip-adduction offsets); the shank follows from the knee.
 * The knee is a rotation about a fixed knee centre, the origin of both segment frames:
   ``q_world_shank = q_world_thigh ⊗ knee_rotation(flexion, varus, internal_rotation, side)``; the hip centre
   is at ``(0, L_thigh, 0)`` in thigh coordinates, the ankle at ``(0, -L_shank, 0)`` in shank coordinates.
@@ -47,7 +49,7 @@ from estimator import quaternion as qt
 from estimator.angles import SIDES, knee_rotation
 from estimator.recording import GRAVITY, MAX_RATE_HZ, MIN_RATE_HZ, Recording
 
-__all__ = ["TASKS", "NOISE_MODELS", "MOUNTS", "NOISE_SPECS", "Simulation", "Truth", "simulate"]
+__all__ = ["TASKS", "NOISE_MODELS", "MOUNTS", "NOISE_SPECS", "Simulation", "Truth", "StandingPose", "simulate"]
 
 TASKS = ("lunge", "squat", "gait", "gait_turns", "bench", "long_walk")
 NOISE_MODELS = ("none", "mtw", "lowcost")
@@ -75,6 +77,34 @@ NOISE_SPECS = {
 
 
 # --------------------------------------------------------------------------------------------- results
+
+@dataclass(frozen=True)
+class StandingPose:
+    """A patient's static knee and thigh posture, degrees (the simulator's edge), present in the quiet
+    standing and carried through the whole motion as offsets.
+
+    flexion_deg : knee flexion while standing (a flexion contracture, > 0; hyperextension < 0).
+    varus_deg : knee varus while standing (genu varum > 0, valgum < 0).
+    thigh_inclination_deg : thigh tilt in the sagittal plane, the knee anterior of the hip > 0 (hip
+        flexion); default half the knee flexion, so that the knee sits ahead of both hip and ankle.
+    thigh_adduction_deg : thigh tilt in the frontal plane, the knee medial of the hip > 0 (hip adduction).
+
+    The shank follows from the knee: its sagittal tilt (ankle anterior of the knee > 0) is
+    ``thigh_inclination − flexion`` and its frontal tilt (ankle medial of the knee > 0) about
+    ``thigh_adduction + varus`` (:mod:`estimator.alignment` has the exact relations).
+    """
+
+    flexion_deg: float = 0.0
+    varus_deg: float = 0.0
+    thigh_inclination_deg: float | None = None
+    thigh_adduction_deg: float = 0.0
+
+    def offsets_rad(self) -> dict:
+        """{"flexion", "varus", "hip_flexion", "hip_adduction"} in rad."""
+        incl = 0.5 * self.flexion_deg if self.thigh_inclination_deg is None else self.thigh_inclination_deg
+        return {"flexion": self.flexion_deg * _DEG, "varus": self.varus_deg * _DEG,
+                "hip_flexion": incl * _DEG, "hip_adduction": self.thigh_adduction_deg * _DEG}
+
 
 @dataclass(frozen=True)
 class Truth:
@@ -683,17 +713,26 @@ _D1 = np.array([1.0, -8.0, 0.0, 8.0, -1.0]) / 12.0          # × 1/h   : f'  at 
 _D2 = np.array([-1.0, 16.0, -30.0, 16.0, -1.0]) / 12.0      # × 1/h²  : f'' at the centre, O(h⁴)
 
 
-def _kinematics(plan: _Plan, body, mounts, soft, side, t_out: np.ndarray, h: float) -> dict:
+def _kinematics(plan: _Plan, body, mounts, soft, side, t_out: np.ndarray, h: float,
+                pose: dict | None = None) -> dict:
     """Truth and exact IMU signals at the output times ``t_out`` (N,), using the 5 internal-grid points
-    ``t_out + j·h`` (j = −2…2) around each output sample."""
+    ``t_out + j·h`` (j = −2…2) around each output sample.  ``pose``: :meth:`StandingPose.offsets_rad`
+    (None: no offsets — the arrays are then untouched, bit for bit)."""
     tt = t_out[:, None] + np.arange(-2, 3)[None, :] * h        # (N, 5)
     flex = plan.flexion(tt)
     varus, rot = _secondary(plan, body, tt, flex)
+    hip_flexion, hip_adduction = plan.hip_flexion(tt), plan.hip_adduction(tt)
+    knee_flex = flex  # the bone angle; ``flex`` (relative to standing) drives secondary motion and wobble
+    if pose is not None:
+        knee_flex = flex + pose["flexion"]
+        varus = varus + pose["varus"]
+        hip_flexion = hip_flexion + pose["hip_flexion"]
+        hip_adduction = hip_adduction + pose["hip_adduction"]
     s = 1.0 if side == "right" else -1.0
-    q_hip = qt.multiply(qt.multiply(_rot_z(plan.hip_flexion(tt)), _rot_x(s * plan.hip_adduction(tt))),
+    q_hip = qt.multiply(qt.multiply(_rot_z(hip_flexion), _rot_x(s * hip_adduction)),
                         _rot_y(s * plan.hip_rotation(tt)))
     q_w_thigh = qt.multiply(_rot_y(plan.heading(tt)), q_hip)
-    q_w_shank = qt.multiply(q_w_thigh, knee_rotation(flex, varus, rot, side))
+    q_w_shank = qt.multiply(q_w_thigh, knee_rotation(knee_flex, varus, rot, side))
     anchor = plan.anchor_pos(tt)
     if plan.anchor == "hip":
         knee = anchor + qt.rotate(q_w_thigh, np.array([0.0, -body["L_thigh"], 0.0]))
@@ -701,7 +740,7 @@ def _kinematics(plan: _Plan, body, mounts, soft, side, t_out: np.ndarray, h: flo
         knee = anchor + qt.rotate(q_w_shank, np.array([0.0, body["L_shank"], 0.0]))
     activity = plan.activity(tt) if soft is not None else None
 
-    out = dict(flex=flex[:, 2], varus=varus[:, 2], rot=rot[:, 2], q_w_thigh=q_w_thigh[:, 2], q_w_shank=q_w_shank[:, 2])
+    out = dict(flex=knee_flex[:, 2], varus=varus[:, 2], rot=rot[:, 2], q_w_thigh=q_w_thigh[:, 2], q_w_shank=q_w_shank[:, 2])
     for seg, q_w_seg in (("thigh", q_w_thigh), ("shank", q_w_shank)):
         q_seg_sensor = np.broadcast_to(mounts[seg]["q"], tt.shape + (4,))
         r = np.broadcast_to(mounts[seg]["r"], tt.shape + (3,))
@@ -795,9 +834,28 @@ def _validate(task, side, noise, mount, seed, rate_hz, duration_s, repetitions, 
     return seed
 
 
+def _validate_pose(standing) -> dict | None:
+    """:class:`StandingPose` → offsets in rad (None for no pose or an all-zero one); ValueError if implausible."""
+    if standing is None:
+        return None
+    if not isinstance(standing, StandingPose):
+        raise ValueError(f"standing must be a StandingPose or None, got {type(standing).__name__}")
+    limits = {"flexion_deg": (-15.0, 45.0), "varus_deg": (-20.0, 20.0), "thigh_inclination_deg": (-30.0, 45.0),
+              "thigh_adduction_deg": (-20.0, 20.0)}
+    for name, (lo, hi) in limits.items():
+        v = getattr(standing, name)
+        if v is None and name == "thigh_inclination_deg":
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (np.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"standing pose {name} must be between {lo:g} and {hi:g} degrees, got {v!r}")
+    offsets = standing.offsets_rad()
+    return offsets if any(v != 0.0 for v in offsets.values()) else None
+
+
 def simulate(task: str, *, side: str = "right", noise: str = "mtw", mount: str = "lateral", seed: int = 0,
              rate_hz: float = 120.0, soft_tissue: bool = False, duration_s: float | None = None,
-             repetitions: int | None = None, aborted_repetition: bool = False) -> Simulation:
+             repetitions: int | None = None, aborted_repetition: bool = False,
+             standing: StandingPose | None = None) -> Simulation:
     """Simulate thigh and shank IMUs of one leg performing ``task``, with known truth.
 
     Parameters
@@ -819,6 +877,9 @@ def simulate(task: str, *, side: str = "right", noise: str = "mtw", mount: str =
     repetitions : number of lunge/squat/bench movements (default 5, 5, 10).
     aborted_repetition : one of the ``repetitions`` movements stops at 30–40 % of the peak knee flexion and
         returns (listed in ``truth.aborted_s``, not in ``truth.repetitions_s``).
+    standing : a :class:`StandingPose` (flexion contracture, varus, thigh tilts) kept through the whole
+        recording; the truth angles include it.  None (default): segments vertical and all knee angles 0
+        in standing, exactly as before the option existed.
 
     Returns
     -------
@@ -826,6 +887,7 @@ def simulate(task: str, *, side: str = "right", noise: str = "mtw", mount: str =
     Raises ValueError for invalid arguments.
     """
     seed = _validate(task, side, noise, mount, seed, rate_hz, duration_s, repetitions, aborted_repetition)
+    pose = _validate_pose(standing)
     rate_hz = float(rate_hz)
     rng_subject, rng_mount, rng_motion, rng_soft, rng_noise = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
@@ -840,7 +902,7 @@ def simulate(task: str, *, side: str = "right", noise: str = "mtw", mount: str =
     n = int(round(plan.duration_s * rate_hz)) + 1
     t_out = np.arange(n) / rate_hz
     h = 1.0 / (OVERSAMPLE * rate_hz)
-    parts = [_kinematics(plan, body, mounts, soft if soft_tissue else None, side, t_out[i:i + _CHUNK], h)
+    parts = [_kinematics(plan, body, mounts, soft if soft_tissue else None, side, t_out[i:i + _CHUNK], h, pose)
              for i in range(0, n, _CHUNK)]
     sig = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     errors = _add_noise(rng_noise, noise, rate_hz, sig)
@@ -854,6 +916,8 @@ def simulate(task: str, *, side: str = "right", noise: str = "mtw", mount: str =
 
     (ax_t, jc_t), (ax_s, jc_s) = axis_and_centre("thigh"), axis_and_centre("shank")
     info = dict(body) | plan.info | {f"r_{seg}_sensor_segment": mounts[seg]["r"].copy() for seg in mounts}
+    if pose is not None:
+        info["standing_pose_deg"] = {k: float(np.degrees(v)) for k, v in pose.items()}
     truth = Truth(
         # "+ 0.0" turns the −0.0 of (0 · negative coefficient) into 0.0 for tidy CSVs
         time_s=t_out, flexion_deg=np.degrees(sig["flex"]) + 0.0, varus_deg=np.degrees(sig["varus"]) + 0.0,

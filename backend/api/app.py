@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.api.ratelimit import LoginLimiter
-from backend.api.routers import audit, auth, cycles, live, patients, sessions
+from backend.api.routers import audit, auth, cycles, live, patients, photos, report, sessions
 from backend.db.engine import session_factory
 from backend.settings import Settings
 
@@ -88,7 +88,7 @@ def create_app(settings: Settings, queue) -> FastAPI:
     redis_url = settings.queue_url if settings.queue_url and settings.queue_url.startswith("redis") else None
     app.state.login_limiter = LoginLimiter(settings.login_failures_per_minute, redis_url)
 
-    for module in (auth, patients, sessions, cycles, audit, live):
+    for module in (auth, patients, sessions, cycles, report, audit, live, photos):
         app.include_router(module.router, prefix="/api")
 
     @app.get("/api/health", tags=["health"])

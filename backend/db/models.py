@@ -152,6 +152,53 @@ class Analysis(Base):
     cycles: Mapped[list | None] = mapped_column(JSON)
     excluded_cycles: Mapped[list] = mapped_column(JSON, default=list, server_default="[]")
     result_npz: Mapped[bytes | None] = deferred(mapped_column(LargeBinary))
+    # the photo alignment this analysis used (None: the default standing calibration)
+    alignment_id: Mapped[int | None] = mapped_column(ForeignKey("session_alignment.id", use_alter=True,
+                                                                name="fk_analysis_alignment"))
+
+
+class SessionPhoto(Base):
+    """A standing photo of a session (patient data: stored with the session, verbatim).  Every upload is a
+    new row; the newest per view is the current one.  ``detection``: what the detector found
+    (candidates, problems, exposure); ``points``: the markers used, detected or placed by hand
+    (landmark → {x, y, manual, confidence, …}); ``tilts``: segment → {tilt_deg, sd_deg} in the photo's
+    plane, None while the photo cannot be used (``problems`` says why)."""
+    __tablename__ = "session_photo"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("recording_session.id"), index=True)
+    view: Mapped[str] = mapped_column(String(5))                    # side | front
+    filename: Mapped[str] = mapped_column(String(255))
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    sha256: Mapped[str] = mapped_column(String(64))
+    width: Mapped[int] = mapped_column(Integer)                     # of the upright (EXIF-turned) image
+    height: Mapped[int] = mapped_column(Integer)
+    exif_orientation: Mapped[int] = mapped_column(Integer, default=1)
+    roll_deg: Mapped[float | None] = mapped_column(Float)           # None: image vertical taken as true vertical
+    facing: Mapped[str | None] = mapped_column(String(5))           # side photo: the edge the patient faces
+    detection: Mapped[dict] = mapped_column(JSON, default=dict)
+    points: Mapped[dict] = mapped_column(JSON, default=dict)
+    problems: Mapped[list] = mapped_column(JSON, default=list)
+    tilts: Mapped[dict | None] = mapped_column(JSON)
+    uploaded_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    uploaded_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
+    updated_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    content: Mapped[bytes] = deferred(mapped_column(LargeBinary))
+    annotated: Mapped[bytes | None] = deferred(mapped_column(LargeBinary))
+
+
+class SessionAlignment(Base):
+    """A saved photo alignment (backend/photo/alignment_file.py document).  The newest one not removed is
+    used by the session's analyses; removing it returns to the default calibration."""
+    __tablename__ = "session_alignment"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("recording_session.id"), index=True)
+    document: Mapped[dict] = mapped_column(JSON)
+    side_photo_id: Mapped[int | None] = mapped_column(ForeignKey("session_photo.id"))
+    front_photo_id: Mapped[int | None] = mapped_column(ForeignKey("session_photo.id"))
+    created_at: Mapped[datetime] = mapped_column(UTC, default=utcnow)
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
+    removed_at: Mapped[datetime | None] = mapped_column(UTC)
+    removed_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
 
 
 class AuditEvent(Base):

@@ -26,7 +26,7 @@ import numpy as np
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.db.models import Analysis, RecordingSession, UploadFile, utcnow
+from backend.db.models import Analysis, RecordingSession, SessionAlignment, UploadFile, utcnow
 from backend.formats.angles_csv import ANGLE_COLUMNS
 from backend.formats.errors import FormatError
 from estimator.recording import Recording, RecordingError
@@ -224,6 +224,11 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
             side, task, thigh_id, shank_id = sess.side, sess.task, sess.thigh_id, sess.shank_id
             previous = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
             previous_cycles = (previous.cycles or [], previous.excluded_cycles or []) if previous else ([], [])
+            # the newest saved photo alignment (backend/services/photos.py), None: default calibration
+            saved = db.scalar(select(SessionAlignment).where(SessionAlignment.session_id == sess.id,
+                                                             SessionAlignment.removed_at.is_(None))
+                              .order_by(SessionAlignment.id.desc()).limit(1))
+            alignment_doc, alignment_id = (saved.document, saved.id) if saved is not None else (None, None)
         staged_dir, staged = stage_bytes(tmp_root, named)
         _, recording = parse_staged(staged, thigh_id=thigh_id, shank_id=shank_id)
         progress("parsed", 0.05, force=True)
@@ -231,8 +236,17 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
         from estimator import __version__
         from estimator.analysis import analyze
 
+        alignment = None
+        if alignment_doc is not None:
+            from backend.photo.alignment_file import alignment_from_document
+
+            try:
+                alignment = alignment_from_document(alignment_doc, f"photo alignment {alignment_id}")
+            except FormatError as exc:
+                raise UploadRejected(str(exc)) from None
         # the estimator reports 0..1 per stage; parsing took the first 5 %, storing takes the last 2 %
-        kin = analyze(recording, side=side, progress=lambda st, fr: progress(st, 0.05 + 0.93 * fr, force=True))
+        kin = analyze(recording, side=side, alignment=alignment,
+                      progress=lambda st, fr: progress(st, 0.05 + 0.93 * fr, force=True))
         from estimator.repetitions import find_cycles
 
         cycles = [c.to_dict() for c in find_cycles(task, kin.time_s, kin.flexion_deg, shank_gyr=recording.shank_gyr,
@@ -241,7 +255,7 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
         ok = _finish(db_factory, analysis_id, me, status="done", stage="done", progress_pct=100.0,
                      estimator_version=__version__, result_npz=encode_result(kin),
                      quality=_jsonable(kin.quality.to_dict()), warnings=warnings, cycles=_jsonable(cycles),
-                     excluded_cycles=carry_over_exclusions(*previous_cycles, cycles))
+                     excluded_cycles=carry_over_exclusions(*previous_cycles, cycles), alignment_id=alignment_id)
         return "done" if ok else "superseded"
     except UploadRejected as exc:
         _finish(db_factory, analysis_id, me, status="failed", stage="failed", error_message=str(exc))

@@ -2,6 +2,7 @@ import { api, ApiError } from '../api.js';
 import { anglePlot, COLORS, cyclesPlot, linkPlots, MAX_POINTS } from '../plots.js';
 import { fmt, fmtDate, h, sleep, statusBadge } from '../ui.js';
 import { ANGLE_WORDS, clinicianWarning, METRIC_WORDS, STATUS_WORDS, TASK_WORDS } from '../words.js';
+import { renderAlignment } from '../alignment.js';
 
 const PLOTS = [['flexion', 'plot-flexion'], ['varus', 'plot-varus'], ['internal_rotation', 'plot-rotation']];
 
@@ -19,6 +20,14 @@ function qualityList(q) {
   return h('dl', { class: 'kv' }, Object.entries(labels).filter(([k]) => k in q).flatMap(([k, label]) => [h('dt', {}, label), h('dd', {}, v(q[k]))]));
 }
 
+function calibrationText(q) {
+  if (q && q.calibration === 'photo' && q.standing_angles_deg) {
+    const a = q.standing_angles_deg;   // (flexion, varus, internal rotation) in degrees
+    return `photo alignment: standing flexion ${fmt(a[0], 1)}°, varus ${fmt(a[1], 1)}°, rotation ${fmt(a[2], 1)}°`;
+  }
+  return 'standing pose (all angles 0 in the quiet standing at the start)';
+}
+
 export async function render(view, [sessionId], ctx) {
   let s = await api('GET', `/api/sessions/${sessionId}`);
   if (!ctx.isCurrent()) return;
@@ -32,7 +41,7 @@ export async function render(view, [sessionId], ctx) {
       h('dt', {}, 'Duration'), h('dd', {}, `${fmt(s.duration_s, 1)} s at ${fmt(s.sampling_rate_hz, 0)} Hz`),
       h('dt', {}, 'Sensors'), h('dd', {}, `thigh ${s.thigh_id || '–'}, shank ${s.shank_id || '–'} (${s.format})`),
       h('dt', {}, 'Files'), h('dd', {}, s.files.map((f) => f.filename).join(', ')),
-      h('dt', {}, 'Calibration'), h('dd', {}, 'standing pose (all angles 0 in the quiet standing at the start)')));
+      h('dt', {}, 'Calibration'), h('dd', { id: 'session-calibration' }, calibrationText(s.quality))));
 
   // an analysis still running: wait here with a progress bar
   if (s.status === 'queued' || s.status === 'running' || (!s.result && s.status !== 'failed')) {
@@ -63,6 +72,10 @@ export async function render(view, [sessionId], ctx) {
   const rerun = s.status !== 'done' && s.analysis.id !== s.result.id
     ? h('p', { class: 'message warn' }, `A new analysis is ${STATUS_WORDS[s.status].toLowerCase()}; the previous result is shown.`) : null;
   const actions = h('div', { class: 'toolbar' },
+    h('a', { id: 'export-pdf', class: 'button', href: `/api/sessions/${s.id}/report.pdf`, target: '_blank', rel: 'noopener' }, 'Export PDF'),
+    h('label', { class: 'small', style: 'margin:0' }, h('input', { id: 'export-pseudonymise', type: 'checkbox', onchange: (e) => {
+      document.getElementById('export-pdf').href = `/api/sessions/${s.id}/report.pdf${e.target.checked ? '?pseudonymise=true' : ''}`;
+    } }), ' pseudonymise'),
     h('a', { id: 'download-csv', class: 'button secondary', href: `/api/sessions/${s.id}/angles.csv`, download: '' }, 'Download angles (CSV)'),
     h('button', { id: 'reanalyze-button', type: 'button', class: 'secondary', onclick: async (e) => {
       e.target.disabled = true;
@@ -105,6 +118,8 @@ export async function render(view, [sessionId], ctx) {
   linkPlots(plotDivs);
 
   await renderCycles(view, s, ctx);
+  if (!ctx.isCurrent()) return;
+  await renderAlignment(view, s, () => location.reload());
 }
 
 async function renderCycles(view, s, ctx) {

@@ -1,0 +1,160 @@
+"""``genulab report``: a PDF report from a session file, without the service.
+
+The session is read with backend.formats.detect.read_recording, analysed with estimator.analysis.analyze,
+its repetitions/strides found with estimator.repetitions.find_cycles — the steps of the service's worker
+(backend/services/sessions.py: run_analysis) — and the numbers shaped by backend.services.cycles.cycles_view
+on transient (never stored) session and analysis rows, so the file-only report prints exactly what the
+service would print for the same file.
+"""
+
+from __future__ import annotations
+
+import argparse
+from datetime import date, datetime, timezone
+from pathlib import Path
+
+TASKS = ("lunge", "squat", "gait", "other")
+
+
+class ReportInputError(ValueError):
+    """Bad command-line input (the message names the option)."""
+
+
+def _iso_datetime(text: str | None, option: str) -> datetime | None:
+    if text is None:
+        return None
+    try:
+        dt = datetime.fromisoformat(text)
+    except ValueError:
+        raise ReportInputError(f"{option}: expected an ISO date or time like 2025-03-14 or 2025-03-14T10:30, "
+                               f"not {text!r}") from None
+    return dt if dt.tzinfo else dt.astimezone()         # a naive time is the local time of this machine
+
+
+def _iso_date(text: str | None, option: str) -> str | None:
+    if text is None:
+        return None
+    try:
+        return date.fromisoformat(text).isoformat()
+    except ValueError:
+        raise ReportInputError(f"{option}: expected an ISO date like 1961-07-02, not {text!r}") from None
+
+
+def build_file_report(session_path: str | Path, *, side: str, task: str = "lunge", clinic: str = "",
+                      patient: str | None = None, pseudonym: str | None = None, date_of_birth: str | None = None,
+                      recorded_at: str | None = None, thigh_id: str | None = None, shank_id: str | None = None,
+                      note: str = "", clinician: str = "", exclude: tuple[int, ...] = (),
+                      pseudonymise: bool = False, calibration: dict | None = None):
+    """(ReportInput, cycles view) for one session file; raises FormatError/RecordingError for a bad file,
+    :class:`ReportInputError` for bad options."""
+    # check the options before the science is imported, so a typo is answered at once
+    if side not in ("right", "left"):
+        raise ReportInputError(f"--side: expected right or left, not {side!r}")
+    if task not in TASKS:
+        raise ReportInputError(f"--task: expected one of {', '.join(TASKS)}, not {task!r}")
+    when = _iso_datetime(recorded_at, "--date")
+    dob = _iso_date(date_of_birth, "--date-of-birth")
+
+    from backend.db.models import Analysis, RecordingSession
+    from backend.formats.detect import read_recording, sniff
+    from backend.report.render import ReportInput
+    from backend.services.cycles import cycles_view
+    from backend.services.sessions import decode_result, encode_result
+    from estimator import __version__
+    from estimator.analysis import analyze
+    from estimator.repetitions import find_cycles
+
+    path = Path(session_path)
+    fmt = sniff(path)
+    recording = read_recording([path])
+    kin = analyze(recording, side=side)
+    cycles = [c.to_dict() for c in find_cycles(task, kin.time_s, kin.flexion_deg, shank_gyr=recording.shank_gyr,
+                                                q_shank_sensor_segment=kin.q_shank_sensor_segment)]
+    numbers = {c["number"] for c in cycles}
+    unknown = sorted(set(exclude) - numbers)
+    if unknown:
+        found = f"1–{max(numbers)}" if numbers else "none"
+        raise ReportInputError(f"--exclude: no {'stride' if task == 'gait' else 'repetition'} "
+                               f"{', '.join(map(str, unknown))} in {path.name} (found: {found})")
+    warnings = list(dict.fromkeys(list(recording.warnings) + list(kin.quality.warnings)))
+    # the rows the service would store (never added to a database session)
+    sess = RecordingSession(task=task, side=side, format=fmt, thigh_id=thigh_id, shank_id=shank_id,
+                            sampling_rate_hz=float(recording.rate_hz), duration_s=float(recording.duration_s),
+                            n_samples=int(recording.n_samples))
+    analysis = Analysis(result_npz=encode_result(kin), cycles=cycles, excluded_cycles=sorted(set(exclude)),
+                        estimator_version=__version__, quality=kin.quality.to_dict(), warnings=warnings)
+    view = cycles_view(sess, analysis)
+    if when is None:
+        when = datetime.fromtimestamp(path.stat().st_mtime, tz=timezone.utc)
+        date_note = "file date"
+    else:
+        date_note = ""
+    inp = ReportInput(
+        clinic_name=clinic, patient_name=patient, pseudonym=pseudonym or "–", task=task, side=side,
+        angles=decode_result(analysis.result_npz), cycles=view, sampling_rate_hz=sess.sampling_rate_hz,
+        duration_s=sess.duration_s, n_samples=sess.n_samples, estimator_version=__version__,
+        date_of_birth=dob, recorded_at=when, date_note=date_note, format=fmt, thigh_id=thigh_id,
+        shank_id=shank_id, warnings=warnings, quality=analysis.quality, calibration=calibration,
+        clinician_note=note, clinician_name=clinician, pseudonymise=pseudonymise,
+        comparison_unavailable="Left vs right needs analysed sessions of both legs in the service "
+                               "(GET /api/sessions/{id}/report.pdf); a file-only report has one leg.")
+    return inp, view
+
+
+def add_report_arguments(r: argparse.ArgumentParser) -> None:
+    r.add_argument("--session-csv", required=True, metavar="SESSION.csv",
+                   help="the session file (open CSV; any format genulab reads is accepted)")
+    r.add_argument("--side", required=True, choices=["right", "left"])
+    r.add_argument("--task", default="lunge", choices=list(TASKS), help="default: lunge")
+    r.add_argument("--out", required=True, metavar="report.pdf")
+    r.add_argument("--clinic", default="", help="clinic name printed in the header")
+    r.add_argument("--patient", help="patient name")
+    r.add_argument("--pseudonym", help="pseudonymous patient id")
+    r.add_argument("--date-of-birth", metavar="YYYY-MM-DD")
+    r.add_argument("--date", metavar="ISO", help="when the session was recorded (default: the file's date)")
+    r.add_argument("--thigh-id", metavar="ID", help="thigh sensor's device id (printed)")
+    r.add_argument("--shank-id", metavar="ID", help="shank sensor's device id (printed)")
+    r.add_argument("--note", default="", help="the clinician's note")
+    r.add_argument("--clinician", default="", help="clinician's name for the signature line")
+    r.add_argument("--exclude", type=int, action="append", default=[], metavar="N",
+                   help="leave repetition/stride N out of the statistics (repeatable)")
+    r.add_argument("--pseudonymise", action="store_true",
+                   help="leave the name, date of birth and record number out (the pseudonym identifies)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """The command; returns the exit code (bad input raises, see backend/cli.py)."""
+    import sys
+
+    from backend.report.render import ReportError, ReportUnavailable, render_report
+
+    out = Path(args.out)
+    if out.is_dir():
+        raise ReportInputError(f"--out: {out} is a directory")
+    if not out.parent.exists():
+        raise ReportInputError(f"--out: the folder {out.parent} does not exist")
+    if args.pseudonymise and not args.pseudonym:
+        raise ReportInputError("--pseudonymise needs --pseudonym (the id that identifies the patient instead)")
+    inp, view = build_file_report(args.session_csv, side=args.side, task=args.task, clinic=args.clinic,
+                                  patient=args.patient, pseudonym=args.pseudonym,
+                                  date_of_birth=args.date_of_birth, recorded_at=args.date,
+                                  thigh_id=args.thigh_id, shank_id=args.shank_id, note=args.note,
+                                  clinician=args.clinician, exclude=tuple(args.exclude),
+                                  pseudonymise=args.pseudonymise)
+    try:
+        pdf = render_report(inp)
+    except ReportError as exc:
+        raise ReportInputError(str(exc)) from None
+    except ReportUnavailable as exc:
+        print(f"genulab report: {exc}", file=sys.stderr)
+        return 1
+    try:
+        out.write_bytes(pdf)
+    except OSError as exc:
+        raise ReportInputError(f"--out: cannot write {out} ({exc.strerror})") from None
+    for w in inp.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    n = len(view["rows"])
+    print(f"wrote {out} ({len(pdf) // 1024} kB; {n} {'strides' if view['kind'] == 'stride' else 'repetitions'}"
+          f", {len(view['included'])} in the statistics)")
+    return 0

@@ -1,0 +1,407 @@
+"""The knee kinematics report: numbers already computed → Jinja2 HTML → WeasyPrint PDF (A4).
+
+The caller gathers what the report prints in a :class:`ReportInput` — the stored angles, the cycles view
+of backend/services/cycles.py (``cycles_view``: the same dict the dashboard receives from
+``GET /api/sessions/{id}/cycles``), optionally its ``comparison_view``, the session's metadata, warnings and
+note — and :func:`render_report` draws the figures (backend/report/plots.py) and lays out the pages.
+Nothing here computes a statistic; it formats and draws.
+
+The service builds the input in backend/api/routers/report.py, the command line (``genulab report``) in
+backend/report/cli.py; both render this one template, so the two reports cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import os
+import re
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from backend.report.words import (FORMAT_WORDS, METRIC_COLUMNS, SIDE_WORDS, TASK_WORDS, clinician_warning,
+                                  number)
+
+HERE = Path(__file__).resolve().parent
+TEMPLATES = HERE / "templates"
+ANGLES = ("flexion", "varus", "internal_rotation")
+
+
+class ReportError(ValueError):
+    """The report cannot be made from what was given (the message says which field)."""
+
+
+class ReportUnavailable(RuntimeError):
+    """The PDF renderer cannot run on this machine (a system library is missing)."""
+
+
+@dataclass
+class Photo:
+    """One annotated calibration photo: ``image`` = PNG/JPEG bytes or a ``data:image/png|jpeg`` URI."""
+
+    image: bytes | str
+    caption: str = ""
+
+
+@dataclass
+class ReportInput:
+    """Everything the report prints.  Angles in degrees, times in seconds.
+
+    angles : the stored result arrays ``time_s``, ``{angle}_deg``, ``{angle}_sd_deg`` (N,) each.
+    cycles : ``cycles_view(sess, analysis)`` (with curves), or None for a session without a result.
+    comparison : ``comparison_view(db, clinic, patient, task)``; printed when both legs have a session.
+    comparison_dates : {"right"|"left": datetime} of the compared sessions, for the caption.
+    calibration : None → taken from ``quality["calibration"]`` (default: the standing pose).  Otherwise a
+        dict ``{"method": "standing"|"photo", "summary": str (optional), "photos": [Photo | {"image",
+        "caption"}] (optional), "details": [(label, value)] (optional)}``; photos print as thumbnails.
+    pseudonymise : leave the patient's name, date of birth and record number out; the pseudonym
+        identifies the patient, and the name is removed from every free text (note, warnings).
+    """
+
+    clinic_name: str
+    patient_name: str | None
+    pseudonym: str
+    task: str
+    side: str
+    angles: Mapping[str, np.ndarray]
+    cycles: dict | None
+    sampling_rate_hz: float
+    duration_s: float
+    n_samples: int
+    estimator_version: str
+    date_of_birth: str | None = None
+    external_id: str | None = None
+    session_id: int | None = None
+    analysis_id: int | None = None
+    recorded_at: datetime | None = None
+    date_note: str = ""                      # e.g. "upload date" when the recording time is unknown
+    format: str | None = None
+    thigh_id: str | None = None
+    shank_id: str | None = None
+    warnings: Sequence[str] = ()
+    quality: Mapping[str, Any] | None = None
+    calibration: Mapping[str, Any] | None = None
+    comparison: Mapping[str, Any] | None = None
+    comparison_dates: Mapping[str, datetime | None] = field(default_factory=dict)
+    clinician_note: str = ""
+    clinician_name: str = ""
+    pseudonymise: bool = False
+    generated_at: datetime | None = None
+    comparison_unavailable: str = ""         # why left vs right is missing (printed instead)
+
+
+# ---- fonts and resources --------------------------------------------------------------------------------
+
+FONT_FILES = {("normal", "normal"): "DejaVuSans.ttf", ("bold", "normal"): "DejaVuSans-Bold.ttf",
+              ("normal", "italic"): "DejaVuSans-Oblique.ttf", ("bold", "italic"): "DejaVuSans-BoldOblique.ttf"}
+
+
+def font_dir() -> Path:
+    """DejaVu Sans: the copy matplotlib ships (a pinned dependency, so always there), else Debian's
+    fonts-dejavu-core.  Declared with @font-face under its own family name "DejaVu Sans" — the family the
+    SVG figures' text asks for — so text and figures use these files, and WeasyPrint embeds (subsets) them
+    in every PDF whatever the machine's fontconfig has."""
+    import matplotlib
+
+    candidates = [Path(matplotlib.get_data_path()) / "fonts" / "ttf", Path("/usr/share/fonts/truetype/dejavu")]
+    for d in candidates:
+        if all((d / f).is_file() for f in FONT_FILES.values()):
+            return d
+    raise ReportUnavailable("the DejaVu Sans fonts were not found (matplotlib's mpl-data/fonts/ttf or "
+                            "/usr/share/fonts/truetype/dejavu; apt-get install fonts-dejavu-core)")
+
+
+def _font_faces() -> list[dict]:
+    d = font_dir()
+    return [{"weight": w, "style": s, "url": (d / f).as_uri()} for (w, s), f in FONT_FILES.items()]
+
+
+THUMBNAIL_PX = 600          # long side of a photo thumbnail: ~500 dpi at its printed 30 mm
+
+
+def _thumbnail_uri(image: bytes | str, what: str) -> str:
+    """A PNG/JPEG (bytes or a data:image/png|jpeg;base64 URI) as a data URI, scaled down to
+    :data:`THUMBNAIL_PX` (a full-resolution camera photo would make the PDF megabytes large)."""
+    if isinstance(image, str):
+        m = re.match(r"data:image/(png|jpeg);base64,([A-Za-z0-9+/=\s]+)$", image)
+        if not m:
+            raise ReportError(f"{what}: expected PNG or JPEG bytes or a data:image/png|jpeg;base64 URI")
+        try:
+            image = base64.b64decode(m.group(2), validate=False)
+        except ValueError:
+            raise ReportError(f"{what}: the data URI is not valid base64") from None
+    if not isinstance(image, (bytes, bytearray)) or not (image[:8] == b"\x89PNG\r\n\x1a\n" or image[:3] == b"\xff\xd8\xff"):
+        raise ReportError(f"{what}: not a PNG or JPEG image")
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        # verify() checks a PNG's chunks and CRCs: a truncated photo is refused, not printed half grey
+        # (WeasyPrint turns Pillow's LOAD_TRUNCATED_IMAGES on for the whole process)
+        with Image.open(io.BytesIO(image)) as probe:
+            probe.verify()
+        with Image.open(io.BytesIO(image)) as im:
+            im.load()
+            fmt = im.format
+            if max(im.size) > THUMBNAIL_PX or fmt not in ("PNG", "JPEG"):
+                im = im.convert("RGB") if im.mode not in ("RGB", "L") else im
+                im.thumbnail((THUMBNAIL_PX, THUMBNAIL_PX))
+                buf = io.BytesIO()
+                im.save(buf, format="JPEG", quality=88)
+                image, fmt = buf.getvalue(), "JPEG"
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise ReportError(f"{what}: the image cannot be read ({exc})") from None
+    mime = "image/png" if fmt == "PNG" else "image/jpeg"
+    return f"data:{mime};base64,{base64.b64encode(bytes(image)).decode('ascii')}"
+
+
+def _svg_uri(svg: bytes) -> str:
+    return "data:image/svg+xml;base64," + base64.b64encode(svg).decode("ascii")
+
+
+# ---- pseudonymisation -----------------------------------------------------------------------------------
+
+def name_redactor(name: str | None):
+    """A function removing the patient's name (whole, and each part of 2+ letters, any case) from a text."""
+    parts = [p for p in re.split(r"[\s,;]+", (name or "").strip()) if len(p) >= 2]
+    words = sorted({(name or "").strip(), *parts} - {""}, key=len, reverse=True)
+    if not words:
+        return lambda text: text
+    pattern = re.compile(r"(?<!\w)(" + "|".join(re.escape(w) for w in words) + r")(?!\w)", re.IGNORECASE)
+    return lambda text: pattern.sub("[name removed]", text or "")
+
+
+# ---- the template's context -----------------------------------------------------------------------------
+
+def _when(dt: datetime | None) -> str:
+    if dt is None:
+        return "–"
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    local = dt.astimezone()
+    return local.strftime("%Y-%m-%d %H:%M ") + (local.strftime("%Z") or local.strftime("UTC%z"))
+
+
+def _calibration(inp: ReportInput) -> dict:
+    q = inp.quality or {}
+    given = dict(inp.calibration or {})
+    method = given.get("method") or q.get("calibration") or "standing"
+    if method not in ("standing", "photo"):
+        raise ReportError(f"calibration.method: expected 'standing' or 'photo', not {method!r}")
+    window = q.get("standing_window_s")
+    found = q.get("standing_found", True)
+    if method == "standing":
+        title = "Standing pose"
+        where = (f"quiet standing at {window[0]:.1f}–{window[1]:.1f} s" if window and found else
+                 f"the quietest moment at {window[0]:.1f}–{window[1]:.1f} s (no quiet standing found)" if window
+                 else "quiet standing at the start")
+        default = f"{where}; all three angles are 0° in that pose"
+    else:
+        title = "Photo alignment"
+        default = ("segment long axes from two annotated photos of the standing leg; the standing pose keeps "
+                   "its real angles")
+        sa = q.get("standing_angles_deg")
+        if sa:
+            default += (f" (standing: flexion {number(sa[0])}°, varus {number(sa[1])}°, "
+                        f"rotation {number(sa[2])}°)")
+    photos = []
+    for i, p in enumerate(given.get("photos") or []):
+        if isinstance(p, Photo):
+            image, caption = p.image, p.caption
+        elif isinstance(p, Mapping):
+            image, caption = p.get("image"), p.get("caption", "")
+        else:
+            image, caption = p, ""
+        if image is None:
+            raise ReportError(f"calibration.photos[{i}]: no image")
+        photos.append({"uri": _thumbnail_uri(image, f"calibration.photos[{i}]"), "caption": caption or ""})
+    details = [(str(a), str(b)) for a, b in (given.get("details") or [])]
+    return {"method": method, "title": title, "summary": given.get("summary") or default, "photos": photos,
+            "details": details}
+
+
+def _cycle_table(view: dict) -> dict:
+    decimals = {k: d for k, _, _, d in METRIC_COLUMNS}
+    rows = []
+    for r in view["rows"]:
+        status = "included" if r["included"] else ("excluded" if r.get("excluded") else "incomplete")
+        rows.append({"number": r["number"], "status": status, "note": r.get("note") or "",
+                     "cells": [number(r.get(k), decimals[k]) for k, _, _, _ in METRIC_COLUMNS]})
+    return {
+        "columns": [{"key": k, "label": label, "unit": unit} for k, label, unit, _ in METRIC_COLUMNS],
+        "rows": rows,
+        "mean": [number(view["mean"].get(k), decimals[k]) for k, _, _, _ in METRIC_COLUMNS],
+        "sd": [number(view["sd"].get(k), decimals[k]) for k, _, _, _ in METRIC_COLUMNS],
+        "n_included": len(view["included"]),
+        "excluded": [r["number"] for r in view["rows"] if r.get("excluded")],
+        "incomplete": [r["number"] for r in view["rows"] if not r.get("complete", True)],
+        "toe_off": (None if view["mean"].get("toe_off_pct") is None else
+                    (number(view["mean"]["toe_off_pct"], 1), number(view["sd"].get("toe_off_pct"), 1))),
+    }
+
+
+def _comparison_table(cmp: Mapping[str, Any]) -> list[dict]:
+    out = []
+    for key, label, unit, d in METRIC_COLUMNS:
+        r, l = cmp["right"], cmp["left"]
+        si = cmp.get("symmetry_index_pct", {})
+        out.append({"label": label, "unit": unit,
+                    "right": f"{number(r['mean'].get(key), d)} ± {number(r['sd'].get(key), d)}",
+                    "left": f"{number(l['mean'].get(key), d)} ± {number(l['sd'].get(key), d)}",
+                    "difference": number(cmp.get("difference_right_minus_left", {}).get(key), d),
+                    "symmetry": number(si[key], 1) if key in si else "n/a"})
+    return out
+
+
+def build_context(inp: ReportInput) -> dict:
+    """The template's variables (strings ready to print, figures as SVG data URIs)."""
+    from backend.report import plots
+    from estimator import __version__
+
+    if inp.task not in TASK_WORDS:
+        raise ReportError(f"task: expected one of {', '.join(TASK_WORDS)}, not {inp.task!r}")
+    if inp.side not in SIDE_WORDS:
+        raise ReportError(f"side: expected right or left, not {inp.side!r}")
+    missing = [k for k in ("time_s", *(f"{a}_deg" for a in ANGLES), *(f"{a}_sd_deg" for a in ANGLES))
+               if k not in inp.angles]
+    if missing:
+        raise ReportError(f"angles: missing {', '.join(missing)}")
+    redact = name_redactor(inp.patient_name) if inp.pseudonymise else (lambda text: text or "")
+    generated = inp.generated_at or datetime.now(timezone.utc)
+
+    if inp.pseudonymise:
+        patient = {"label": inp.pseudonym, "rows": [("Patient (pseudonym)", inp.pseudonym)],
+                   "pseudonymised": True}
+    else:
+        rows = [("Name", inp.patient_name or "–"), ("Pseudonym", inp.pseudonym)]
+        if inp.external_id:
+            rows.append(("Record number", inp.external_id))
+        rows.append(("Date of birth", inp.date_of_birth or "not recorded"))
+        patient = {"label": inp.patient_name or inp.pseudonym, "rows": rows, "pseudonymised": False}
+
+    sensors = ", ".join(x for x in (f"thigh {inp.thigh_id}" if inp.thigh_id else "",
+                                    f"shank {inp.shank_id}" if inp.shank_id else "") if x) or "device ids not recorded"
+    fmt = FORMAT_WORDS.get(inp.format or "", inp.format or "")
+    session_rows = [
+        ("Date", _when(inp.recorded_at) + (f" ({inp.date_note})" if inp.date_note else "")),
+        ("Task", TASK_WORDS[inp.task]),
+        ("Leg", SIDE_WORDS[inp.side]),
+        ("Sensors", "two IMUs: " + sensors),
+        *((("Input", fmt),) if fmt else ()),
+        ("Sampling rate", f"{inp.sampling_rate_hz:.0f} Hz"),
+        ("Duration", f"{inp.duration_s:.1f} s ({inp.n_samples} samples)"),
+    ]
+    calibration = _calibration(inp)
+    session_rows.append(("Calibration", calibration["title"]))
+
+    sd_means = {a: float(np.mean(np.asarray(inp.angles[f"{a}_sd_deg"], dtype=float))) for a in ANGLES}
+    view = inp.cycles
+    figures = {"angles": _svg_uri(plots.angle_curves_svg(inp.angles, inp.side,
+                                                         cycles=view["rows"] if view else ()))}
+    cycles = None
+    if view and view.get("rows"):
+        figures["cycles"] = _svg_uri(plots.cycles_svg(view))
+        cycles = _cycle_table(view)
+        cycles["method"] = view.get("method", "")
+        cycles["kind"] = view.get("kind")
+        cycles["noun"] = "strides" if view.get("kind") == "stride" else "repetitions"
+        cycles["normative"] = view.get("normative")
+    comparison = None
+    cmp = inp.comparison
+    if cmp and cmp.get("right") and cmp.get("left"):
+        figures["comparison"] = _svg_uri(plots.comparison_svg(cmp))
+        comparison = {"rows": _comparison_table(cmp), "definition": cmp.get("symmetry_definition", ""),
+                      "sessions": {side: {"id": cmp[side].get("session_id"),
+                                          "date": _when(inp.comparison_dates.get(side)),
+                                          "this": cmp[side].get("session_id") == inp.session_id}
+                                   for side in ("right", "left")}}
+
+    warnings = [clinician_warning(redact(w)) for w in dict.fromkeys(inp.warnings)]
+    title_label = patient["label"]
+    return {
+        "fonts": _font_faces(),
+        "clinic": inp.clinic_name or "–",
+        "title": f"Knee kinematics report — {title_label}",
+        "patient": patient,
+        "session": {"id": inp.session_id, "analysis_id": inp.analysis_id, "rows": session_rows,
+                    "task_word": TASK_WORDS[inp.task], "side_word": SIDE_WORDS[inp.side]},
+        "calibration": calibration,
+        "figures": figures,
+        "uncertainty": {a: number(2 * sd_means[a], 1) for a in ANGLES},
+        "cycles": cycles,
+        "cycles_missing": (None if cycles else
+                           "No repetitions or strides are identified for this task." if inp.task == "other" else
+                           "No repetitions or strides were found in this recording."),
+        "comparison": comparison,
+        "comparison_unavailable": redact(inp.comparison_unavailable),
+        "warnings": warnings,
+        "note": redact(inp.clinician_note).strip(),
+        "clinician_name": inp.clinician_name,
+        "versions": {"genulab": __version__, "estimator": inp.estimator_version or __version__},
+        "generated": _when(generated),
+        "footer_left": " · ".join(x for x in (inp.clinic_name, title_label,
+                                               f"{TASK_WORDS[inp.task]}, {SIDE_WORDS[inp.side].lower()}",
+                                               f"session {inp.session_id}" if inp.session_id is not None else "")
+                                   if x),
+    }
+
+
+# ---- rendering ------------------------------------------------------------------------------------------
+
+def _css_string(value: str) -> str:
+    """A CSS string literal, safe inside <style> (the template's style block is not HTML-escaped): every
+    "<", ">", "&", quote, backslash and control character becomes a CSS escape."""
+    out = []
+    for ch in str(value):
+        if ch in '\\"<>&\'' or ord(ch) < 0x20:
+            out.append(f"\\{ord(ch):x} ")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def _environment():
+    from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
+
+    env = Environment(loader=FileSystemLoader(str(TEMPLATES)), autoescape=select_autoescape(["html", "j2"]),
+                      undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env.filters["css_string"] = _css_string
+    return env
+
+
+def render_html(inp: ReportInput) -> str:
+    return _environment().get_template("report.html.j2").render(**build_context(inp))
+
+
+def _fetcher():
+    """Resources only from data: URIs and the font files: a report never reaches the network."""
+    try:
+        from weasyprint import URLFetcher
+    except (OSError, ImportError) as exc:        # pango missing: WeasyPrint's import fails with OSError
+        raise ReportUnavailable(f"the PDF renderer cannot start ({exc}); it needs pango: "
+                                "apt-get install libpango-1.0-0 libpangoft2-1.0-0") from None
+    allowed = {(font_dir() / f).as_uri() for f in FONT_FILES.values()}
+
+    class _Local(URLFetcher):
+        def fetch(self, url, headers=None):
+            if not (url.startswith("data:") or url in allowed):
+                raise ValueError(f"the report template may not load {url[:80]!r}")
+            return super().fetch(url, headers)
+
+    return _Local(allowed_protocols={"data", "file"})
+
+
+def render_pdf(html: str) -> bytes:
+    fetcher = _fetcher()
+    from weasyprint import HTML
+
+    return HTML(string=html, base_url=str(TEMPLATES) + os.sep, url_fetcher=fetcher).write_pdf()
+
+
+def render_report(inp: ReportInput) -> bytes:
+    """The report as PDF bytes.  Raises :class:`ReportError` for unusable input, :class:`ReportUnavailable`
+    when the renderer's system libraries are missing."""
+    return render_pdf(render_html(inp))

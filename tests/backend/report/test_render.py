@@ -1,0 +1,127 @@
+"""The report template without the service: photo-alignment thumbnails, defaults, refused inputs."""
+
+from __future__ import annotations
+
+import io
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tests.backend.report.pdfcheck import find, lines, pages_text, printed, render_page
+
+
+@pytest.fixture(scope="module")
+def lunge(tmp_path_factory):
+    """(ReportInput, cycles view) of a short simulated right lunge, as `genulab report` builds them."""
+    from backend.formats.open_csv import write_session_csv
+    from backend.report.cli import build_file_report
+    from estimator.simulate import simulate
+
+    path = tmp_path_factory.mktemp("render") / "lunge.csv"
+    write_session_csv(path, simulate("lunge", side="right", seed=41, noise="mtw", repetitions=3).recording)
+    return build_file_report(path, side="right", task="lunge", clinic="Clinic R", patient="Jan de Vries",
+                             pseudonym="P-RENDER", recorded_at="2025-03-14T10:30:00+01:00")
+
+
+def _png(rgb: tuple[int, int, int], size=(160, 120)) -> bytes:
+    from PIL import Image, ImageDraw
+
+    im = Image.new("RGB", size, rgb)
+    ImageDraw.Draw(im).line([(10, 10), (size[0] - 10, size[1] - 10)], fill=(255, 255, 255), width=6)
+    buf = io.BytesIO()
+    im.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def test_photo_alignment_prints_both_thumbnails(lunge, tmp_path):
+    import base64
+
+    import pdfplumber
+
+    from backend.report import render_report
+
+    inp, _ = lunge
+    green = _png((0, 158, 115))
+    purple_uri = "data:image/png;base64," + base64.b64encode(_png((204, 121, 167))).decode()
+    pdf = render_report(replace(inp, calibration={
+        "method": "photo", "photos": [{"image": green, "caption": "frontal photo, annotated"},
+                                      {"image": purple_uri, "caption": "sagittal photo, annotated"}],
+        "details": [("thigh tilt", "4.1° ± 0.8°")]}))
+    text = " ".join(pages_text(pdf)[0].split())
+    assert "Calibration: Photo alignment".upper() in text.upper()
+    assert "frontal photo, annotated" in text and "sagittal photo, annotated" in text
+    assert "thigh tilt: 4.1° ± 0.8°" in text
+    with pdfplumber.open(io.BytesIO(pdf)) as doc:
+        images = doc.pages[0].images
+    assert len(images) == 2
+    # the thumbnails are in the calibration block, above the angle figure, and show their colours
+    (_, head), = find(pdf, "Knee angles over time")
+    assert all(im["bottom"] < head["top"] for im in images)
+    img = render_page(pdf, 1, 72, tmp_path)
+    for im, rgb in zip(sorted(images, key=lambda i: i["x0"]), ((0, 158, 115), (204, 121, 167))):
+        crop = img[int(im["top"]) + 2:int(im["bottom"]) - 2, int(im["x0"]) + 2:int(im["x1"]) - 2]
+        assert (np.abs(crop.astype(int) - rgb).max(axis=-1) < 30).mean() > 0.5
+
+
+def test_a_camera_sized_photo_is_printed_as_a_small_thumbnail(lunge):
+    import pdfplumber
+    from PIL import Image
+
+    from backend.report import render_report
+
+    inp, _ = lunge
+    rng = np.random.default_rng(0)
+    noise = Image.fromarray(rng.integers(0, 255, (3000, 4000, 3), dtype=np.uint8))   # incompressible
+    buf = io.BytesIO()
+    noise.save(buf, format="JPEG", quality=95)
+    assert len(buf.getvalue()) > 4_000_000
+    pdf = render_report(replace(inp, calibration={"method": "photo", "photos": [{"image": buf.getvalue()}]}))
+    assert len(pdf) < 1_000_000
+    with pdfplumber.open(io.BytesIO(pdf)) as doc:
+        (im,) = doc.pages[0].images
+    assert max(im["srcsize"]) <= 600 and im["srcsize"][0] > im["srcsize"][1]       # landscape kept
+
+
+def test_default_calibration_is_the_standing_pose(lunge):
+    from backend.report import render_report
+
+    inp, view = lunge
+    pdf = render_report(inp)
+    text = " ".join(pages_text(pdf)[0].split())
+    assert "Standing pose" in text and "all three angles are 0° in that pose" in text
+    assert "2025-03-14" in text
+    for row in view["rows"]:
+        cells = [printed(row[m], 2 if m == "duration_s" else 1) for m in view["metrics"]]
+        assert " ".join([str(row["number"]), *cells, "included"]) in lines(pdf)
+
+
+def test_refused_inputs_name_the_field(lunge):
+    from backend.report import ReportError, render_report
+
+    inp, _ = lunge
+    truncated = _png((10, 20, 30))[:60]
+    for photo, field in ((b"GIF89a....", "calibration.photos[0]"),
+                         ({"image": truncated}, "calibration.photos[0]: the image cannot be read"),
+                         ("http://example.org/photo.png", "calibration.photos[0]"),
+                         ({"caption": "no image"}, "calibration.photos[0]")):
+        with pytest.raises(ReportError, match=re.escape(field)):
+            render_report(replace(inp, calibration={"method": "photo", "photos": [photo]}))
+    with pytest.raises(ReportError, match="calibration.method"):
+        render_report(replace(inp, calibration={"method": "x-ray"}))
+    with pytest.raises(ReportError, match="task"):
+        render_report(replace(inp, task="jogging"))
+
+
+def test_free_text_cannot_reach_outside(lunge):
+    """Markup in the note, clinic or name is printed as text, never loaded or interpreted."""
+    from backend.report import render_html, render_report
+
+    inp, _ = lunge
+    evil = replace(inp, clinic_name='A</style><img src="http://127.0.0.1:9/x.png">',
+                   clinician_note='<img src="file:///etc/passwd"> see "quotes" & more')
+    html = render_html(evil)
+    assert '<img src="file:///etc/passwd">' not in html and '<img src="http://127.0.0.1:9' not in html
+    text = " ".join(" ".join(pages_text(render_report(evil))).split())
+    assert '<img src="file:///etc/passwd"> see "quotes" & more' in text
