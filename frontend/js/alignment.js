@@ -17,9 +17,15 @@ function photoCard(sessionId, view, initial, onChange) {
   let photo = initial;
   const input = h('input', { id: `photo-file-${view}`, type: 'file', accept: 'image/*', capture: 'environment' });
   const status = h('div', { id: `photo-status-${view}`, class: 'small' });
+  // the phone's roll, when known (from its level or the camera app): corrects the image vertical
+  const roll = h('input', { id: `photo-roll-${view}`, type: 'number', step: '0.1', min: '-30', max: '30',
+    placeholder: 'unknown', style: 'width:7em' });
+  if (photo && photo.roll_deg !== null && photo.roll_deg !== undefined) roll.value = photo.roll_deg;
   const stage = h('div', { class: 'photo-stage', id: `photo-stage-${view}` });
   const card = h('div', { class: 'photo-card', dataset: { view } }, h('h3', {}, VIEWS[view]),
-    h('label', { for: `photo-file-${view}`, class: 'button secondary' }, photo ? 'Replace photo…' : 'Take or choose a photo…'), input, stage, status);
+    h('div', { class: 'toolbar' }, h('label', { for: `photo-file-${view}`, class: 'button secondary' }, photo ? 'Replace photo…' : 'Take or choose a photo…'),
+      h('label', { for: `photo-roll-${view}`, class: 'small' }, 'Phone roll °'), roll), input, stage, status,
+    h('p', { class: 'small muted' }, 'Without the phone roll the image vertical is taken as true vertical.'));
   input.classList.add('sr-only');
 
   async function patchMarker(name, x, y) {
@@ -78,10 +84,19 @@ function photoCard(sessionId, view, initial, onChange) {
       ...(photo.problems || []).map((p) => h('div', { class: 'message warn' }, p)));
   }
 
+  roll.addEventListener('change', async () => {
+    if (!photo) return;
+    try {
+      photo = await api('PATCH', `/api/sessions/${sessionId}/photos/${view}`, { roll_deg: roll.value === '' ? null : Number(roll.value) });
+      draw();
+      onChange();
+    } catch (err) { status.replaceChildren(h('span', { class: 'message error' }, err.message)); }
+  });
   input.addEventListener('change', async () => {
     if (!input.files.length) return;
     const fd = new FormData();
     fd.append('file', input.files[0], input.files[0].name);
+    if (roll.value !== '') fd.append('roll_deg', roll.value);
     status.textContent = 'Uploading and finding the markers…';
     try {
       photo = await api('PUT', `/api/sessions/${sessionId}/photos/${view}`, fd);
