@@ -1,0 +1,60 @@
+"""Uploading an Xsens MT Manager text-export pair through the dashboard: the page reads each file's device
+id, the clinician says which sensor was on the thigh, and the session opens with the ids and the
+estimator's warnings in plain words."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tests.frontend.helpers import login, wait_page
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "xsens" / "opensim-core"
+SHANK_TXT = DATA / "MT_012005D6_031-000_00B421AF.txt"
+THIGH_TXT = DATA / "MT_012005D6_031-000_00B4227B.txt"
+
+
+def test_xsens_pair_upload_with_thigh_and_shank_chosen(service, watched_page):
+    page, watch = watched_page
+    pid = service.api("a").create_patient("Xsens Patient")
+    login(page, service.base_url, *service.users["a"][:2])
+    page.goto(f"{service.base_url}/#/patients/{pid}/upload")
+    wait_page(page, "upload")
+    page.set_input_files("#upload-files", [str(SHANK_TXT), str(THIGH_TXT)])      # shank first, on purpose
+    page.wait_for_selector("#thigh-file")
+    options = page.eval_on_selector_all("#thigh-file option", "os => os.map(o => o.textContent)")
+    assert options[0].startswith("00B421AF") and options[1].startswith("00B4227B"), options
+    page.select_option("#thigh-file", "1")                                         # the 00B4227B file
+    assert page.eval_on_selector("#shank-file", "s => s.value") == "0"             # the other one follows
+    page.select_option("#upload-side", "left")
+    page.select_option("#upload-task", "other")
+    page.click("#upload-submit")
+    page.wait_for_function("() => location.hash.startsWith('#/sessions/')", timeout=180_000)
+    wait_page(page, "session", timeout=120_000)
+    meta = page.inner_text("#session-meta")
+    assert "thigh 00B4227B" in meta and "shank 00B421AF" in meta, meta
+    sid = int(page.evaluate("location.hash").rsplit("/", 1)[1])
+    api_session = service.api("a").get(f"/api/sessions/{sid}").json()
+    assert api_session["format"] == "xsens-txt" and api_session["status"] == "done"
+    # every estimator warning appears, headed in a clinician's words, with the full text below it
+    shown = page.inner_text("#session-warnings")
+    for w in api_session["warnings"]:
+        assert w in shown, (w, shown)
+    if any("do not move like the two sides of a knee" in w for w in api_session["warnings"]):
+        assert "Sensors may be misplaced" in shown
+    assert not watch.page_errors and not watch.console_errors, (watch.page_errors, watch.console_errors)
+
+
+def test_xsens_pair_with_the_same_sensor_twice_is_refused(service, watched_page):
+    page, watch = watched_page
+    pid = service.api("a").create_patient("Xsens Twice")
+    login(page, service.base_url, *service.users["a"][:2])
+    page.goto(f"{service.base_url}/#/patients/{pid}/upload")
+    wait_page(page, "upload")
+    page.set_input_files("#upload-files", [str(THIGH_TXT), str(THIGH_TXT.with_name("MT46_01-000_00B42D4D.txt"))])
+    page.wait_for_selector("#thigh-file")
+    page.click("#upload-submit")
+    page.wait_for_selector("#upload-error:not([hidden])", timeout=60_000)
+    msg = page.inner_text("#upload-error")
+    assert msg.startswith("The recording was not accepted:") and len(msg) > 40, msg
+    assert "Traceback" not in msg
+    assert service.api("a").get(f"/api/patients/{pid}").json()["sessions"] == []
