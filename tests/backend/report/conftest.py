@@ -5,10 +5,16 @@ from __future__ import annotations
 import pytest
 
 from tests.backend.service.harness import Api, Server, genulab, service_env
+from tests.system_deps import require_pdf_tools
 
 CLINIC_A = ("carla@report-a.example", "carla-password-1", "Physiotherapie am Park")
 CLINIC_B = ("dan@report-b.example", "dan-password-22", "Other Clinic")
 ADMIN_A = ("head@report-a.example", "admin-password-3", "Physiotherapie am Park")
+
+
+@pytest.fixture(autouse=True)
+def _pdf_tools():
+    require_pdf_tools()
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,8 @@ real standing angles; other clinics get 404; everything is audited; removing the
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -109,16 +111,12 @@ def test_photo_alignment_round_trip(alice: Api, bob: Api, admin_a: Api, standing
     assert listing["calibration"] == "photo" and listing["alignment"]["used_by_current_result"]
     assert alice.get(f"/api/sessions/{sid}").json()["quality"]["calibration"] == "photo"
     # the PDF report says so and carries the two annotated photos as thumbnails
+    from tests.system_deps import pango_problem
+    assert pango_problem() is None or os.environ.get("CI", "").lower() != "true", pango_problem()
     pdf = alice.get(f"/api/sessions/{sid}/report.pdf")
-    assert pdf.status_code == 200 and pdf.content[:5] == b"%PDF-"
-    import io
-
-    from pypdf import PdfReader
-    reader = PdfReader(io.BytesIO(pdf.content))
-    text = "\n".join(page.extract_text() for page in reader.pages)
-    assert "photo" in text.lower() and "sagittal tilt" in text and "frontal tilt" in text, text[:2000]
-    images = sum(len(page.images) for page in reader.pages)
-    assert images >= 2, images
+    assert pdf.status_code == (503 if pango_problem() else 200), pdf.text[:300]
+    if pango_problem() is None:
+        _check_report_photos(pdf.content)
 
     # another clinic sees none of it
     for url in (base, f"{base}/side", f"{base}/side/image", f"{base}/side/annotated", f"{base}/front/original",
@@ -149,3 +147,16 @@ def test_photo_alignment_round_trip(alice: Api, bob: Api, admin_a: Api, standing
     assert abs(flex) < 0.5 and abs(var) < 0.5
     assert alice.get(f"/api/sessions/{sid}/alignment").status_code == 404
     assert alice.delete(f"/api/sessions/{sid}/alignment").status_code == 404
+
+
+def _check_report_photos(content: bytes) -> None:
+    import io
+
+    from pypdf import PdfReader
+
+    assert content[:5] == b"%PDF-"
+    reader = PdfReader(io.BytesIO(content))
+    text = "\n".join(page.extract_text() for page in reader.pages)
+    assert "photo" in text.lower() and "sagittal tilt" in text and "frontal tilt" in text, text[:2000]
+    images = sum(len(page.images) for page in reader.pages)
+    assert images >= 2, images
