@@ -14,8 +14,7 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 
 
-class CliInputError(Exception):
-    """Raised by a subcommand for bad user input; printed as one line, exit code 2."""
+from backend.cli_errors import CliInputError  # noqa: E402,F401 - re-exported: subcommands raise it
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:

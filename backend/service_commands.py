@@ -10,21 +10,64 @@ import threading
 
 
 def _settings(args):
+    """The Settings, or one line naming the bad GENULAB_* variable (exit 2)."""
+    from pydantic import ValidationError
+
+    from backend.cli_errors import CliInputError
     from backend.settings import Settings
 
     overrides = {}
     if getattr(args, "data_dir", None):
         overrides["data_dir"] = args.data_dir
-    return Settings(**overrides)
+    try:
+        return Settings(**overrides)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = str(err["loc"][0]) if err.get("loc") else "?"
+        name = "--data-dir" if field == "data_dir" and overrides else f"GENULAB_{field.upper()}"
+        raise CliInputError(f"{name}: {err['msg']} (got {err.get('input')!r})") from None
+
+
+def _safe_url(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:
+        return "the configured URL"
 
 
 def _prepare(settings):
-    """Data dir, schema; returns the session factory."""
+    """Data dir, schema; returns the session factory.  Unusable settings → one line (exit 2)."""
+    from sqlalchemy.exc import ArgumentError, OperationalError
+
+    from backend.cli_errors import CliInputError
     from backend.db.engine import migrate, session_factory
 
-    settings.ensure_data_dir()
-    migrate(settings.resolved_database_url, settings.data_dir / "migrate.lock")
-    return session_factory(settings.resolved_database_url)
+    try:
+        settings.ensure_data_dir()
+    except OSError as exc:
+        raise CliInputError(f"data dir {settings.data_dir}: cannot create it ({exc.strerror or exc})") from None
+    url = settings.resolved_database_url
+    try:
+        migrate(url, settings.data_dir / "migrate.lock")
+    except OperationalError as exc:
+        reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+        raise CliInputError(f"GENULAB_DATABASE_URL: cannot use the database {_safe_url(url)} ({reason})") from None
+    except (ArgumentError, ModuleNotFoundError) as exc:
+        raise CliInputError(f"GENULAB_DATABASE_URL: {_safe_url(url)} is not a usable database URL ({exc})") from None
+    return session_factory(url)
+
+
+def _queue(settings):
+    from backend.cli_errors import CliInputError
+    from backend.jobs import JobQueue
+
+
+    try:
+        return JobQueue(settings)
+    except ValueError as exc:
+        raise CliInputError(str(exc)) from None
 
 
 def _logging() -> None:
@@ -38,14 +81,13 @@ def cmd_serve(args) -> int:
     import uvicorn
 
     from backend.api.app import create_app
-    from backend.jobs import JobQueue
     from backend.services.demo import ensure_demo
 
     _logging()
     settings = _settings(args)
     db_factory = _prepare(settings)
+    queue = _queue(settings)
     login = ensure_demo(db_factory, settings.data_dir) if settings.demo else None
-    queue = JobQueue(settings)
     app = create_app(settings, queue)
 
     consumer, stop = None, threading.Event()
@@ -59,22 +101,28 @@ def cmd_serve(args) -> int:
         print(f"genulab: demo login  e-mail {login[0]}  password {login[1]}", flush=True)
     config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning", access_log=False,
                             timeout_graceful_shutdown=5)
+    server = uvicorn.Server(config)
     try:
-        uvicorn.Server(config).run()
+        server.run()
+    except SystemExit:          # uvicorn exits (code 3) when it cannot start, e.g. the port is taken
+        if server.started:
+            raise
     finally:
         stop.set()
         if consumer is not None:
             consumer.stop(graceful=True)
+    if not server.started:      # uvicorn has logged why (e.g. the address is in use)
+        print(f"genulab serve: could not listen on {args.host}:{args.port} (is another program using that "
+              f"port? try --port)", file=sys.stderr)
+        return 2
     return 0
 
 
 def cmd_worker(args) -> int:
-    from backend.jobs import JobQueue
-
     _logging()
     settings = _settings(args)
     _prepare(settings)
-    queue = JobQueue(settings)
+    queue = _queue(settings)
     stop = threading.Event()
     queue.start_recovery_loop(stop)
     print(f"genulab worker: {args.workers} analysis thread(s) on "

@@ -215,3 +215,20 @@ def test_clinician_note(alice: Api, bob: Api, lunge_csv: bytes):
     assert bob.http.patch(f"/api/sessions/{sid}", json={"clinician_note": "x"},
                           headers={"X-CSRF-Token": bob.http.cookies["csrftoken"]}).status_code == 404
     assert alice.get(f"/api/sessions/{sid}").json()["clinician_note"] == "Pain at 80° flexion."
+
+
+def test_service_commands_refuse_bad_settings_in_one_line(tmp_path, sqlite_server):
+    from tests.backend.service.harness import genulab, service_env
+
+    cases = [
+        ({"GENULAB_QUEUE_URL": "amqp://x"}, ("worker",), "GENULAB_QUEUE_URL"),
+        ({"GENULAB_UPLOAD_LIMIT_MB": "-3"}, ("serve",), "GENULAB_UPLOAD_LIMIT_MB"),
+        ({"GENULAB_DATABASE_URL": "postgresql+psycopg://nobody:secret@127.0.0.1:1/x"},
+         ("create-user", "--email", "x@y.z", "--password", "12345678", "--clinic", "X"), "GENULAB_DATABASE_URL"),
+        ({}, ("serve", "--port", str(sqlite_server.port)), "could not listen"),      # the port is taken
+    ]
+    for extra, args, needle in cases:
+        r = genulab(*args, env=service_env(tmp_path / "data", **extra), timeout=120)
+        assert r.returncode == 2, (args, r.returncode, r.stderr)
+        assert needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert "secret" not in r.stderr                                  # the password is not printed
