@@ -44,7 +44,7 @@ def build_file_report(session_path: str | Path, *, side: str, task: str = "lunge
                       patient: str | None = None, pseudonym: str | None = None, date_of_birth: str | None = None,
                       recorded_at: str | None = None, thigh_id: str | None = None, shank_id: str | None = None,
                       note: str = "", clinician: str = "", exclude: tuple[int, ...] = (),
-                      pseudonymise: bool = False, calibration: dict | None = None):
+                      pseudonymise: bool = False, calibration: dict | None = None, alignment=None):
     """(ReportInput, cycles view) for one session file; raises FormatError/RecordingError for a bad file,
     :class:`ReportInputError` for bad options."""
     # check the options before the science is imported, so a typo is answered at once
@@ -67,7 +67,7 @@ def build_file_report(session_path: str | Path, *, side: str, task: str = "lunge
     path = Path(session_path)
     fmt = sniff(path)
     recording = read_recording([path])
-    kin = analyze(recording, side=side)
+    kin = analyze(recording, side=side, alignment=alignment)   # a photo alignment sets the real standing pose
     cycles = [c.to_dict() for c in find_cycles(task, kin.time_s, kin.flexion_deg, shank_gyr=recording.shank_gyr,
                                                 q_shank_sensor_segment=kin.q_shank_sensor_segment)]
     numbers = {c["number"] for c in cycles}
@@ -118,6 +118,8 @@ def add_report_arguments(r: argparse.ArgumentParser) -> None:
     r.add_argument("--clinician", default="", help="clinician's name for the signature line")
     r.add_argument("--exclude", type=int, action="append", default=[], metavar="N",
                    help="leave repetition/stride N out of the statistics (repeatable)")
+    r.add_argument("--alignment", metavar="JSON",
+                   help="photo alignment from 'genulab align' (the report then shows the real standing angles)")
     r.add_argument("--pseudonymise", action="store_true",
                    help="leave the name, date of birth and record number out (the pseudonym identifies)")
 
@@ -135,12 +137,20 @@ def run(args: argparse.Namespace) -> int:
         raise ReportInputError(f"--out: the folder {out.parent} does not exist")
     if args.pseudonymise and not args.pseudonym:
         raise ReportInputError("--pseudonymise needs --pseudonym (the id that identifies the patient instead)")
+    alignment = None
+    if args.alignment:
+        from backend.photo.alignment_file import read_alignment
+
+        alignment, _ = read_alignment(args.alignment)
+        if alignment.side != args.side:
+            raise ReportInputError(f"--alignment: {args.alignment} is a photo alignment of the {alignment.side} "
+                                   f"leg, but --side is {args.side}")
     inp, view = build_file_report(args.session_csv, side=args.side, task=args.task, clinic=args.clinic,
                                   patient=args.patient, pseudonym=args.pseudonym,
                                   date_of_birth=args.date_of_birth, recorded_at=args.date,
                                   thigh_id=args.thigh_id, shank_id=args.shank_id, note=args.note,
                                   clinician=args.clinician, exclude=tuple(args.exclude),
-                                  pseudonymise=args.pseudonymise)
+                                  pseudonymise=args.pseudonymise, alignment=alignment)
     try:
         pdf = render_report(inp)
     except ReportError as exc:

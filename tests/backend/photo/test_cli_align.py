@@ -95,6 +95,19 @@ def test_analyze_with_alignment_reports_the_standing_pose(session):
     assert abs(standing0["flexion"]) < 0.5 and abs(standing0["varus"]) < 0.5   # the default reads ≈ 0°
     assert json.loads((d / "plain.json").read_text())["calibration"] == "standing"
 
+    # the file-only report with the same alignment states it and prints the real standing angles
+    from tests.system_deps import pango_problem
+    if pango_problem() is None:
+        _ok(genulab("report", "--session-csv", "session.csv", "--side", side, "--task", "other",
+                    "--alignment", "alignment.json", "--out", "report.pdf", cwd=d))
+        import pdfplumber
+        with pdfplumber.open(d / "report.pdf") as pdf:
+            text = "\n".join(page.extract_text() or "" for page in pdf.pages)
+        assert "photo" in text.lower(), text[:1500]
+        other = "left" if side == "right" else "right"
+        _bad(genulab("report", "--session-csv", "session.csv", "--side", other, "--alignment", "alignment.json",
+                     "--out", "r2.pdf", cwd=d), "--alignment", f"{side} leg")
+
 
 def test_align_failures_are_one_line_with_annotated_images(session, tmp_path):
     side, truth, d = session
