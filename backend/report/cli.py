@@ -83,7 +83,8 @@ def build_file_report(session_path: str | Path, *, side: str, task: str = "lunge
                             n_samples=int(recording.n_samples))
     analysis = Analysis(result_npz=encode_result(kin), cycles=cycles, excluded_cycles=sorted(set(exclude)),
                         estimator_version=__version__, quality=kin.quality.to_dict(), warnings=warnings)
-    view = cycles_view(sess, analysis)
+    arrays = decode_result(analysis.result_npz)     # the stored float64 result, as the service reads it
+    view = cycles_view(sess, analysis, arrays=arrays)
     if when is None:
         when = datetime.fromtimestamp(path.stat().st_mtime, tz=timezone.utc)
         date_note = "file date"
@@ -91,7 +92,7 @@ def build_file_report(session_path: str | Path, *, side: str, task: str = "lunge
         date_note = ""
     inp = ReportInput(
         clinic_name=clinic, patient_name=patient, pseudonym=pseudonym or "–", task=task, side=side,
-        angles=decode_result(analysis.result_npz), cycles=view, sampling_rate_hz=sess.sampling_rate_hz,
+        angles=arrays, cycles=view, sampling_rate_hz=sess.sampling_rate_hz,
         duration_s=sess.duration_s, n_samples=sess.n_samples, estimator_version=__version__,
         date_of_birth=dob, recorded_at=when, date_note=date_note, format=fmt, thigh_id=thigh_id,
         shank_id=shank_id, warnings=warnings, quality=analysis.quality, calibration=calibration,

@@ -27,15 +27,19 @@ def _list(a: np.ndarray) -> list:
     return [None if not np.isfinite(x) else round(float(x), 4) for x in np.asarray(a, dtype=float)]
 
 
-def angles_of(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    arrays = decode_result(analysis.result_npz)
+def angles_of(analysis: Analysis, arrays: dict[str, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(time_s, {angle: degrees}) of an analysis; ``arrays`` = its already decoded result, if at hand."""
+    if arrays is None:
+        arrays = decode_result(analysis.result_npz)
     return arrays["time_s"], {k: arrays[f"{k}_deg"] for k in ANGLES}
 
 
-def cycles_view(sess: RecordingSession, analysis: Analysis, *, with_curves: bool = True) -> dict:
+def cycles_view(sess: RecordingSession, analysis: Analysis, *, with_curves: bool = True,
+                arrays: dict[str, np.ndarray] | None = None) -> dict:
     cycles = [Cycle.from_dict(c) for c in (analysis.cycles or [])]
     excluded = list(analysis.excluded_cycles or [])
-    time_s, angles = angles_of(analysis)
+    time_s, angles = angles_of(analysis, arrays)
     stats = cycle_statistics(time_s, angles, cycles, excluded)
     kind = cycles[0].kind if cycles else ("stride" if sess.task == "gait" else
                                           "repetition" if sess.task in ("lunge", "squat") else None)

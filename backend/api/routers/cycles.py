@@ -9,9 +9,8 @@ from pydantic import BaseModel
 
 from backend.api.deps import CurrentUser, DbDep, RowId, client_address
 from backend.api.routers.patients import get_patient_or_404
-from backend.api.routers.sessions import _result_or_409, get_session_or_404
+from backend.api.routers.sessions import get_session_or_404, served_analysis_or_409
 from backend.api.schemas import Task
-from backend.db.models import Analysis
 from backend.services import audit
 from backend.services.cycles import comparison_view, cycles_view, set_excluded
 
@@ -28,7 +27,7 @@ def get_cycles(session_id: RowId, request: Request, user: CurrentUser, db: DbDep
     rotation at peak flexion, duration; degrees and seconds), mean ± SD over the included cycles, the
     0–100 % curves and, for gait, the normative flexion band with its citation."""
     sess = get_session_or_404(db, user, session_id)
-    analysis, _ = _result_or_409(db, sess)
+    analysis = served_analysis_or_409(db, sess)
     audit.record(db, user, "cycles_viewed", patient_id=sess.patient_id, session_id=sess.id,
                  client=client_address(request))
     db.commit()
@@ -40,8 +39,7 @@ def put_cycle(session_id: RowId, number: Annotated[int, Path(ge=1, le=100000)], 
               request: Request, user: CurrentUser, db: DbDep) -> dict:
     """Exclude a repetition or stride from the statistics (or include it again); returns the updated view."""
     sess = get_session_or_404(db, user, session_id)
-    analysis, _ = _result_or_409(db, sess)
-    analysis = db.get(Analysis, analysis.id)
+    analysis = served_analysis_or_409(db, sess)
     try:
         set_excluded(analysis, number, body.excluded)
     except KeyError:

@@ -15,10 +15,11 @@ from fastapi import APIRouter, HTTPException, Query, Request, Response
 from sqlalchemy import select
 
 from backend.api.deps import CurrentUser, DbDep, RowId, client_address
-from backend.api.routers.sessions import _result_or_409, get_session_or_404
+from backend.api.routers.sessions import get_session_or_404, served_analysis_or_409
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit
 from backend.services.cycles import comparison_view, cycles_view
+from backend.services.sessions import decode_result
 from estimator.repetitions import GAIT_TASKS, REPETITION_TASKS
 
 router = APIRouter(tags=["report"])
@@ -87,9 +88,10 @@ def get_report(session_id: RowId, request: Request, user: CurrentUser, db: DbDep
     from backend.report.render import ReportError, ReportInput, ReportUnavailable, render_report
 
     sess = get_session_or_404(db, user, session_id)
-    analysis, arrays = _result_or_409(db, sess)
+    analysis = served_analysis_or_409(db, sess)
+    arrays = decode_result(analysis.result_npz)
     patient = db.get(Patient, sess.patient_id)
-    view = cycles_view(sess, analysis)
+    view = cycles_view(sess, analysis, arrays=arrays)
     cmp, cmp_dates, cmp_missing = _comparison(db, user, sess)
     inp = ReportInput(
         clinic_name=user.clinic.name, patient_name=patient.display_name, pseudonym=patient.pseudonym,

@@ -59,15 +59,15 @@ def session_out(db, sess: RecordingSession) -> SessionOut:
         quality=result.quality if result else None, clinician_note=sess.clinician_note or "")
 
 
-def _result_or_409(db, sess: RecordingSession) -> tuple[Analysis, dict]:
+def served_analysis_or_409(db, sess: RecordingSession) -> Analysis:
+    """The analysis whose result the session serves (newest done one); 409 while there is none."""
     if not sess.current_analysis_id:
         newest = db.scalar(select(Analysis).where(Analysis.session_id == sess.id).order_by(Analysis.id.desc())
                            .limit(1))
         if newest is not None and newest.status == "failed":
             raise HTTPException(409, f"the analysis failed: {newest.error_message}")
         raise HTTPException(409, "the analysis is not done yet")
-    a = db.get(Analysis, sess.current_analysis_id)
-    return a, decode_result(a.result_npz)
+    return db.get(Analysis, sess.current_analysis_id)
 
 
 @router.get("/sessions/{session_id}", response_model=SessionOut)
@@ -99,7 +99,8 @@ def get_angles(session_id: RowId, request: Request, user: CurrentUser, db: DbDep
                    "return every k-th sample (k = ceil(n / max_points)) and the last one; default: all"))] = None,
                ) -> AnglesOut:
     sess = get_session_or_404(db, user, session_id)
-    a, arrays = _result_or_409(db, sess)
+    a = served_analysis_or_409(db, sess)
+    arrays = decode_result(a.result_npz)
     n = arrays["time_s"].shape[0]
     step = max(1, -(-n // max_points)) if max_points else 1
     if step > 1:
@@ -117,7 +118,8 @@ def get_angles(session_id: RowId, request: Request, user: CurrentUser, db: DbDep
 def get_angles_csv(session_id: RowId, request: Request, user: CurrentUser, db: DbDep,
                    settings: SettingsDep) -> Response:
     sess = get_session_or_404(db, user, session_id)
-    a, arrays = _result_or_409(db, sess)
+    a = served_analysis_or_409(db, sess)
+    arrays = decode_result(a.result_npz)
     # the CLI's writer, so the file is byte-identical to `genulab analyze --out`
     with tempfile.TemporaryDirectory(dir=settings.ensure_data_dir() / "tmp") as d:
         path = Path(d) / "angles.csv"
