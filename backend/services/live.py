@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from backend.db.models import utcnow
+from backend.services.sessions import api_message
 from estimator.live_preview import REFERENCE_S, PreviewReference, flexion_preview, preview_reference
 from estimator.recording import MIN_DURATION_S as MIN_STORE_S   # shorter recordings cannot be analysed
 
@@ -50,10 +51,6 @@ CONNECT_TIMEOUT_S = 10.0      # Awinda: wait this long for the two MTws to join 
 STORED_KEPT_S = 3600.0        # a stored capture stays listed (state "stored") this long
 POLL_S = 0.2                  # the preview thread's period
 
-# CLI flags in recorder messages → the API's JSON field names
-_FLAG_TO_FIELD = {"--port2": "port2", "--port": "port", "--thigh-id": "thigh_id", "--shank-id": "shank_id",
-                  "--rate": "rate_hz", "--kind": "kind"}
-
 
 class LiveError(Exception):
     """A live-recording request that cannot be done; ``kind`` picks the HTTP status in the router:
@@ -62,14 +59,6 @@ class LiveError(Exception):
     def __init__(self, kind: str, message: str) -> None:
         super().__init__(message)
         self.kind = kind
-
-
-def api_message(text: str) -> str:
-    import re
-
-    for flag, name in _FLAG_TO_FIELD.items():
-        text = re.sub(re.escape(flag) + r"(?![\w-])", name, text)
-    return text
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -33,9 +33,10 @@ from estimator.recording import Recording, RecordingError
 
 log = logging.getLogger("genulab.jobs")
 
-# CLI flag names in reader messages → the API's form field names
+# CLI flag names in reader and recorder messages → the API's field names (uploads and live captures)
 _FLAG_TO_FIELD = {"--thigh-id": "thigh_id", "--shank-id": "shank_id", "--rate": "rate_hz",
-                  "--thigh": "thigh_id", "--shank": "shank_id"}
+                  "--thigh": "thigh_id", "--shank": "shank_id", "--port2": "port2", "--port": "port",
+                  "--kind": "kind"}
 
 
 class UploadRejected(ValueError):
@@ -54,13 +55,18 @@ def safe_filename(name: str | None, position: int) -> str:
     return base or f"upload-{position + 1}"
 
 
-def _api_message(exc: Exception, staging_dirs: set[str]) -> str:
-    text = str(exc)
-    for d in staging_dirs:           # name the file as the client named it, not where it was staged
-        text = text.replace(d + os.sep, "")
+def api_message(text: str) -> str:
+    """A reader's or recorder's message with the command line's flags named as the API's fields."""
     for flag, field in _FLAG_TO_FIELD.items():
         text = re.sub(re.escape(flag) + r"(?![\w-])", field, text)
     return text
+
+
+def _upload_message(exc: Exception, staging_dirs: set[str]) -> str:
+    text = str(exc)
+    for d in staging_dirs:           # name the file as the client named it, not where it was staged
+        text = text.replace(d + os.sep, "")
+    return api_message(text)
 
 
 def parse_staged(files: Sequence[StagedFile], *, thigh_id: str | None = None,
@@ -77,7 +83,7 @@ def parse_staged(files: Sequence[StagedFile], *, thigh_id: str | None = None,
         pairing = ({"thigh_id": thigh_id or None, "shank_id": shank_id or None} if fmt != "csv" else {})
         recording = read_recording([f.path for f in files], fmt="auto", **pairing)
     except (FormatError, RecordingError) as exc:
-        raise UploadRejected(_api_message(exc, staging_dirs)) from None
+        raise UploadRejected(_upload_message(exc, staging_dirs)) from None
     return fmt, recording
 
 
