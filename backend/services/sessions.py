@@ -20,7 +20,7 @@ import uuid
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import BinaryIO, Callable, Sequence
 
 import numpy as np
 from sqlalchemy import select, update
@@ -87,20 +87,30 @@ def parse_staged(files: Sequence[StagedFile], *, thigh_id: str | None = None,
     return fmt, recording
 
 
-def stage_bytes(tmp_root: Path, named_contents: Sequence[tuple[str, bytes]]) -> tuple[Path, list[StagedFile]]:
-    """Write ``(filename, bytes)`` into a fresh directory (the readers take paths; names matter for sniffing)."""
-    tmp_root.mkdir(parents=True, exist_ok=True)
-    d = Path(tempfile.mkdtemp(prefix="staged-", dir=tmp_root))
+def write_staged(directory: Path, named_sources: Sequence[tuple[str | None, bytes | BinaryIO]]) -> list[StagedFile]:
+    """Write ``(client filename, bytes or a binary file object)`` into ``directory`` under safe, distinct
+    base names (the readers take paths; names matter for sniffing and for the messages)."""
     staged, used = [], set()
-    for i, (name, content) in enumerate(named_contents):
+    for i, (name, source) in enumerate(named_sources):
         fname = safe_filename(name, i)
         if fname in used:
             fname = f"{i + 1}-{fname}"
         used.add(fname)
-        p = d / fname
-        p.write_bytes(content)
+        p = directory / fname
+        with open(p, "wb") as out:
+            if isinstance(source, (bytes, bytearray, memoryview)):
+                out.write(source)
+            else:                                    # streamed: an upload may be hundreds of MB
+                shutil.copyfileobj(source, out, 1 << 20)
         staged.append(StagedFile(fname, p))
-    return d, staged
+    return staged
+
+
+def stage_bytes(tmp_root: Path, named_contents: Sequence[tuple[str, bytes]]) -> tuple[Path, list[StagedFile]]:
+    """:func:`write_staged` into a fresh directory under ``tmp_root``; returns (directory, files)."""
+    tmp_root.mkdir(parents=True, exist_ok=True)
+    d = Path(tempfile.mkdtemp(prefix="staged-", dir=tmp_root))
+    return d, write_staged(d, named_contents)
 
 
 def create_session(db: Session, *, clinic_id: int, patient_id: int, user_id: int | None, fmt: str,

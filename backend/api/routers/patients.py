@@ -17,7 +17,7 @@ from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_addr
 from backend.api.schemas import PatientDetail, PatientIn, PatientOut, SessionBrief, SessionCreated, Side, Task
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit
-from backend.services.sessions import StagedFile, UploadRejected, create_session, parse_staged, safe_filename
+from backend.services.sessions import UploadRejected, create_session, parse_staged, write_staged
 
 router = APIRouter(tags=["patients"])
 log = logging.getLogger("genulab.api")
@@ -124,16 +124,7 @@ def upload_session(
         raise HTTPException(422, f"files: at most 8 files per session, got {len(files)}")
     staging = Path(tempfile.mkdtemp(prefix="upload-", dir=settings.ensure_data_dir() / "tmp"))
     try:
-        staged, used = [], set()
-        for i, up in enumerate(files):
-            name = safe_filename(up.filename, i)
-            if name in used:
-                name = f"{i + 1}-{name}"
-            used.add(name)
-            path = staging / name
-            with open(path, "wb") as out:
-                shutil.copyfileobj(up.file, out, 1 << 20)
-            staged.append(StagedFile(name, path))
+        staged = write_staged(staging, [(up.filename, up.file) for up in files])
         try:
             fmt, recording = parse_staged(staged, thigh_id=thigh_id, shank_id=shank_id)
         except UploadRejected as exc:
