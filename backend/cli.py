@@ -55,12 +55,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     # read (and reject bad input) before importing the science, so errors come fast
     alignment = None
     if args.alignment:
-        from backend.photo.alignment_file import read_alignment
+        from backend.photo.alignment_file import read_alignment_for_leg
 
-        alignment, _ = read_alignment(args.alignment)
-        if alignment.side != args.side:
-            raise CliInputError(f"{args.alignment}: the photo alignment is of the {alignment.side} leg, "
-                                f"but --side is {args.side}")
+        alignment = read_alignment_for_leg(args.alignment, args.side)
     recording = _read_input(args)
     for w in recording.warnings:
         print(f"warning: {w}", file=sys.stderr)

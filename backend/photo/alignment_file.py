@@ -126,5 +126,14 @@ def read_alignment(path: str | Path) -> tuple[PhotoAlignment, dict]:
     return alignment_from_document(doc, str(path)), doc
 
 
+def read_alignment_for_leg(path: str | Path, side: str) -> PhotoAlignment:
+    """:func:`read_alignment` for ``genulab analyze/report --alignment``, refusing the other leg's alignment."""
+    alignment, _ = read_alignment(path)
+    if alignment.side != side:
+        raise FormatError(f"--alignment {path}: the photo alignment is of the {alignment.side} leg, "
+                          f"but --side is {side}")
+    return alignment
+
+
 def write_alignment(path: str | Path, doc: dict) -> None:
     Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")

@@ -140,12 +140,9 @@ def run(args: argparse.Namespace) -> int:
         raise ReportInputError("--pseudonymise needs --pseudonym (the id that identifies the patient instead)")
     alignment = None
     if args.alignment:
-        from backend.photo.alignment_file import read_alignment
+        from backend.photo.alignment_file import read_alignment_for_leg
 
-        alignment, _ = read_alignment(args.alignment)
-        if alignment.side != args.side:
-            raise ReportInputError(f"--alignment: {args.alignment} is a photo alignment of the {alignment.side} "
-                                   f"leg, but --side is {args.side}")
+        alignment = read_alignment_for_leg(args.alignment, args.side)   # FormatError: one line, exit 2
     inp, view = build_file_report(args.session_csv, side=args.side, task=args.task, clinic=args.clinic,
                                   patient=args.patient, pseudonym=args.pseudonym,
                                   date_of_birth=args.date_of_birth, recorded_at=args.date,
