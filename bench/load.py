@@ -26,8 +26,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -43,42 +41,14 @@ sys.path.insert(0, str(ROOT))
 
 import httpx  # noqa: E402
 
+# the service tests' real-process harness (free loopback port, `genulab` subprocess in its own group)
+from tests.backend.service.harness import Process, free_port  # noqa: E402
+
 EMAIL, PASSWORD, CLINIC = "load@bench.example", "load-bench-password-1", "Load Bench Clinic"
 # simulate() task → the API's task field
 TASKS = (("lunge", "lunge"), ("squat", "squat"), ("gait", "gait"), ("gait_turns", "other"))
 DURATION_S = 60.0
 PATIENTS = 5
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Proc:
-    """A `genulab` subprocess in its own process group, output to a log file."""
-
-    def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
-        self.log_path = log
-        self._fh = open(log, "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "backend.cli", *args], cwd=ROOT, env=env,
-                                     stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGTERM)
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(10)
-            except ProcessLookupError:
-                pass
-        self._fh.close()
-
-    def tail(self, n: int = 4000) -> str:
-        return self.log_path.read_text(errors="replace")[-n:]
 
 
 def simulate_sessions(n: int, out_dir: Path) -> list[dict]:
@@ -148,17 +118,17 @@ def main(argv: list[str] | None = None) -> int:
 
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    procs: list[Proc] = []
+    procs: list[Process] = []
     problems: list[str] = []
     try:
-        server = Proc(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
+        server = Process(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
         procs.append(server)
         for w in range(args.workers):
-            procs.append(Proc(["worker", "--workers", "1"], env, tmp / f"worker-{w + 1}.log"))
+            procs.append(Process(["worker", "--workers", "1"], env, tmp / f"worker-{w + 1}.log"))
         deadline = time.monotonic() + 120
         while True:
             if server.proc.poll() is not None:
-                print(f"genulab serve exited ({server.proc.returncode}):\n{server.tail()}")
+                print(f"genulab serve exited ({server.proc.returncode}):\n{server.log()[-4000:]}")
                 return 1
             try:
                 if httpx.get(base + "/api/health", timeout=2).status_code == 200:
@@ -166,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             except httpx.HTTPError:
                 pass
             if time.monotonic() > deadline:
-                print(f"genulab serve did not answer within 120 s:\n{server.tail()}")
+                print(f"genulab serve did not answer within 120 s:\n{server.log()[-4000:]}")
                 return 1
             time.sleep(0.2)
 
@@ -258,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         client.close()
     finally:
         for proc in reversed(procs):
-            proc.stop()
+            proc.stop(30)
 
     if n5xx:
         problems.insert(0, f"{n5xx} responses were 5xx")
