@@ -1,20 +1,14 @@
 // plotly.js helpers. Okabe–Ito colours: right leg blue, left leg vermillion (consistent everywhere).
 export const COLORS = { right: '#0072B2', left: '#D55E00', band: 'rgba(0,114,178,0.18)', norm: 'rgba(120,120,120,0.22)',
   cycle: ['#0072B2', '#E69F00', '#009E73', '#CC79A7', '#56B4E9', '#D55E00', '#F0E442', '#000000'] };
-export const MAX_POINTS = 8000;     // longer sessions are shown decimated (every k-th sample)
+// longer sessions are fetched decimated by the API (GET …/angles?max_points=: every k-th sample and the last)
+export const MAX_POINTS = 8000;
 
 const CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ['lasso2d', 'select2d'] };
 
 function rgba(hex, alpha) {
   const n = parseInt(hex.slice(1), 16);
   return `rgba(${n >> 16 & 255},${n >> 8 & 255},${n & 255},${alpha})`;
-}
-
-function decimate(arrays, max = MAX_POINTS) {
-  const n = arrays[0].length;
-  if (n <= max) return arrays;
-  const step = Math.ceil(n / max);
-  return arrays.map((a) => a.filter((_, i) => i % step === 0 || i === n - 1));
 }
 
 // Three traces: lower bound, upper bound filled to it ("±2 sd" band), and the angle itself.
@@ -32,11 +26,10 @@ export function bandTraces(x, mean, sd, name, color) {
 }
 
 export async function anglePlot(div, time, mean, sd, title, axisTitle, color) {
-  const [t, m, s] = decimate([time, mean, sd]);
   const layout = { margin: { l: 60, r: 16, t: 28, b: 36 }, title: { text: title, font: { size: 14 }, x: 0.01 },
     xaxis: { title: { text: 'time, s' }, zeroline: false }, yaxis: { title: { text: axisTitle }, zeroline: true },
     hovermode: 'x', showlegend: false };
-  await Plotly.newPlot(div, bandTraces(t, m, s, title, color), layout, CONFIG);
+  await Plotly.newPlot(div, bandTraces(time, mean, sd, title, color), layout, CONFIG);
 }
 
 // Zoom and hover of one plot follow on the others (the three angles share the time axis).
