@@ -13,7 +13,7 @@ from sqlalchemy import func, select
 
 from backend.db.models import Clinic, Patient
 from backend.services.accounts import create_user
-from backend.services.sessions import create_session, parse_staged, run_analysis, stage_bytes
+from backend.services.sessions import StagedFile, create_session, parse_staged, run_analysis
 
 DEMO_EMAIL = "demo@genulab.example"
 DEMO_CLINIC = "Demo clinic"
@@ -61,7 +61,7 @@ def ensure_demo(db_factory, data_dir: Path, *, log=print) -> tuple[str, str] | N
         try:
             csv_path = work / f"demo-{task}-{side}.csv"
             write_session_csv(csv_path, sim.recording)
-            _, staged = stage_bytes(work, [(csv_path.name, csv_path.read_bytes())])
+            staged = [StagedFile(csv_path.name, csv_path)]     # written where the reader reads it
             fmt, recording = parse_staged(staged)
             with db_factory() as db:
                 analysis = create_session(db, clinic_id=clinic_id, patient_id=patient_id, user_id=user_id,
