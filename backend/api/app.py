@@ -8,7 +8,6 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend.api.ratelimit import LoginLimiter
 from backend.api.routers import audit, auth, cycles, live, patients, photos, report, sessions
@@ -100,11 +99,6 @@ def create_app(settings: Settings, queue) -> FastAPI:
         # one readable line naming the field, plus the structured list for programs
         return JSONResponse(status_code=422, content={"detail": _validation_message(exc),
                                                       "errors": json.loads(json.dumps(exc.errors(), default=str))})
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException):
-        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
-                            headers=getattr(exc, "headers", None))
 
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception):
