@@ -62,9 +62,15 @@ class EstimatorSettings:
     node_rate_hz: float = 40.0
     axis_base: float = 0.3 * DEG
     axis_slope: float = 0.15
-    uncertainty_scale: float = 1.0  # widening of the smoothed sd for unmodelled correlated errors
-    misfit_reference: float = 0.1  # pass-2 joint-centre misfit (in units of its noise) that leaves the sd as is
-    misfit_exponent: float = 0.75
+    # Uncertainty model, per angle (flexion, varus, internal rotation), docs/method.md §3.8:
+    # sd = (1 + misfit/misfit_reference)^misfit_exponent · hypot(smoother·sd_smoothed, axis·chord),
+    # chord = 2·sin(|flexion − flexion_standing|/2)
+    # fitted by maximum likelihood, then scaled to 95 % pooled ±2·sd coverage, on simulated recordings whose
+    # seeds differ from bench/accuracy.py's: ``python bench/calibrate_uncertainty.py`` prints these values.
+    uncertainty_smoother: tuple[float, float, float] = (0.219, 0.407, 0.260)  # scale of the smoothed sd
+    uncertainty_axis: tuple[float, float, float] = (0.086 * DEG, 0.135 * DEG, 0.162 * DEG)  # rad per unit chord
+    misfit_reference: float = 0.1  # pass-2 joint-centre misfit, in units of its assumed noise
+    misfit_exponent: tuple[float, float, float] = (0.865, 0.258, 0.350)
     # process noise
     gyro_noise_min: float = 0.005 * DEG  # rad/s/√Hz floor for the measured white noise
     gyro_noise_default: float = 0.03 * DEG
@@ -106,6 +112,9 @@ class QualitySummary:
     # over the standing window
     calibration: str = "standing"
     standing_angles_deg: tuple[float, float, float] | None = None
+    # pass 2's mean squared joint-centre misfit in units of its assumed noise (≈ 0.05–0.2 for a clean
+    # recording; larger with accelerometer errors or soft tissue): it widens the uncertainty band
+    joint_center_misfit: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -322,20 +331,8 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     # 6. angles and their uncertainty
     q_ts = relative_segment_rotation(pass2.q_world_thigh, pass2.q_world_shank, seg_a, seg_b)
     flex, var, rot = knee_angles(q_ts, side)
-    # The smoothed covariance knows the modelled noise; accelerometer scale/bias errors and soft tissue are
-    # correlated in time and only approximately inside it, so it is widened by a factor calibrated on the
-    # simulated benchmark (bench/accuracy.py reports the resulting ±2·sd coverage).  The axis (calibration)
-    # uncertainty is not added separately: rotating the frames by the axis standard error without
-    # re-smoothing predicts several times the errors actually seen, because pass 2 re-balances both
-    # segment orientations around whichever axis it is given.
-    # A-posteriori variance factor: how well pass 2 fits the joint-centre constraint, in units of its own
-    # assumed noise, measures how much error the model does not know about in *this* recording
-    # (accelerometer scale/bias, soft tissue, a slow squat's weak heading information); the band widens or
-    # narrows with it.  Reference and exponent were fitted on simulated scenarios whose seeds differ from
-    # bench/accuracy.py's, which reports the resulting coverage.
-    # only ever widens: a good fit cannot show errors the constraint does not see (e.g. the axis)
-    variance_factor = float(np.clip((max(misfit, 1e-6) / s.misfit_reference) ** s.misfit_exponent, 1.0, 30.0))
-    sd = s.uncertainty_scale * variance_factor * _angle_sd(q_ts, pass2, seg_b, side)
+    # the axis term grows with the flexion away from the standing pose that defined the frames
+    sd = angle_uncertainty(_angle_sd(q_ts, pass2, seg_b, side), flex - np.mean(flex[st]), misfit, s)
     if calibration == "photo":
         # the photo measurement is one constant error for the whole recording; flexion ≈ thigh − shank
         # sagittal tilt, varus ≈ shank − thigh frontal tilt (estimator.alignment), so their variances add
@@ -360,7 +357,7 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         excitation_thigh_rad_s=joint.excitation_thigh, excitation_shank_rad_s=joint.excitation_shank,
         standing_window_s=(float(recording.time_s[standing.start]), float(recording.time_s[standing.stop - 1])),
         standing_found=bool(standing.found_standing), flexion_range_deg=flex_range, warnings=tuple(warnings),
-        calibration=calibration,
+        calibration=calibration, joint_center_misfit=float(misfit),
         standing_angles_deg=tuple(float(np.mean(a[st]) / DEG) for a in (flex, var, rot)))
     report("angles", 1.0)
     return KneeKinematics(
@@ -459,6 +456,27 @@ def _angle_sd(q_ts, result: SmootherResult, seg_b, side) -> np.ndarray:
     t = jac @ m
     cov = t @ result.cov_relative @ np.transpose(t, (0, 2, 1))
     return np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))
+
+
+def angle_uncertainty(smoothed_sd: np.ndarray, flexion_from_standing: np.ndarray, misfit: float,
+                      settings: EstimatorSettings) -> np.ndarray:
+    """sd (N, 3) rad of (flexion, varus, internal rotation) from the smoother's own sd (N, 3) rad, the
+    estimated flexion relative to the standing pose (N,) rad and pass 2's joint-centre misfit
+    (docs/method.md §3.8).
+
+    Why not the smoothed sd alone: the smoother's noise model is deliberately conservative (pseudo-
+    measurement noise inflated for time correlation, scale error as process noise), so it gives the band's
+    shape over time but several times its width (×0.2–0.4 fits the held-out data); and the largest error it
+    cannot see is the axis calibration: a flexion axis misplaced by a small angle ε in either segment shows
+    up, after a flexion f, as a relative rotation error of magnitude ε·2·sin(f/2) (the chord), zero in the
+    standing pose that defines the frames.  The joint-centre misfit measures this recording's unmodelled
+    errors (accelerometer scale/bias, soft tissue) and widens both terms; the factor is ≥ 1.
+    """
+    s = settings
+    factor = (1.0 + max(misfit, 0.0) / s.misfit_reference) ** np.asarray(s.misfit_exponent)
+    chord = 2.0 * np.abs(np.sin(0.5 * np.asarray(flexion_from_standing)))[:, None]
+    return factor * np.hypot(np.asarray(s.uncertainty_smoother) * smoothed_sd,
+                             np.asarray(s.uncertainty_axis) * chord)
 
 
 def _saturation_warnings(recording: Recording) -> list[str]:

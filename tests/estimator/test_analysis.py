@@ -117,12 +117,23 @@ def test_standing_pose_gives_zero_angles(lunge):
         assert np.all(worst < 0.5), f"{label}: max |angle| {dict(zip(NAMES, np.round(worst, 3)))}"
 
 
-def test_two_sd_band_covers_the_truth(lunge):
-    sim, kin = lunge
-    inside = np.abs(angles(kin) - truth_angles(sim.truth)) <= 2 * sds(kin)
-    coverage = inside.mean(axis=1)
-    assert np.all(sds(kin) > 0)
-    assert np.all(coverage >= 0.8), dict(zip(NAMES, np.round(coverage, 3)))
+def test_two_sd_band_is_calibrated_over_recordings():
+    """±2·sd covers the truth 85–99.5 % of the time pooled over 12 recordings (the model is fitted to 95 % on
+    other seeds, bench/calibrate_uncertainty.py; 12 recordings leave a few % of spread) and is not wider than
+    needed: the ±1·sd band, which a calibrated Gaussian sd puts around 68 %, stays below 90 %."""
+    two_sd, one_sd = [], []
+    for task, noise in (("lunge", "mtw"), ("squat", "mtw"), ("gait", "mtw"), ("gait", "lowcost")):
+        for seed in (61, 62, 63):
+            sim = simulate(task, seed=seed, noise=noise)
+            kin = analyze(sim.recording, side="right")
+            err = np.abs(angles(kin) - truth_angles(sim.truth))
+            assert np.all(sds(kin) > 0)
+            two_sd.append(np.mean(err <= 2 * sds(kin), axis=1))
+            one_sd.append(np.mean(err <= sds(kin), axis=1))
+    two_sd, one_sd = 100 * np.mean(two_sd, axis=0), 100 * np.mean(one_sd, axis=0)
+    report = {n: (round(a, 1), round(b, 1)) for n, a, b in zip(NAMES, two_sd, one_sd)}
+    assert np.all((two_sd >= 85.0) & (two_sd <= 99.5)), report
+    assert np.all(one_sd < 90.0), report
 
 
 # ---------------------------------------------------------------------------------- warnings and errors

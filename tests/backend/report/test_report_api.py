@@ -100,7 +100,7 @@ def test_report_prints_the_apis_numbers(case, carla: Api, report_server):
         assert expected in first, expected
     everything = "\n".join(texts)
     assert case["note"] in everything
-    assert "Signature" in everything and "Report generated" in everything and "genulab 0.1.0" in everything
+    assert "Signature" in everything and "Report generated" in everything and "genulab 0.2.0" in everything
 
     _check_table(pdf, view)
     row2 = [ln for ln in lines(pdf) if ln.startswith("2 ") and ln.endswith("excluded")]
