@@ -286,8 +286,9 @@ def check_targets(results: list[ScenarioResult]) -> tuple[list[str], list[str]]:
     return misses, peer_failures
 
 
-def run_extra_seeds(scenarios: list[Scenario], n_seeds: int) -> list[tuple[str, dict]]:
-    """genulab only, seeds ``seed + EXTRA_SEED_OFFSET + 1000·k`` (k = 0…n−1): [(scenario, {angle: metrics})]."""
+def run_extra_seeds(scenarios: list[Scenario], n_seeds: int, with_peer: bool) -> list[tuple[str, dict]]:
+    """Seeds ``seed + EXTRA_SEED_OFFSET + 1000·k`` (k = 0…n−1): [(scenario, {angle: metrics})]; with the
+    peer, each metrics dict also has ``peer_rmse`` (NaN when the peer failed or is unavailable)."""
     from estimator.simulate import simulate
 
     out = []
@@ -301,10 +302,35 @@ def run_extra_seeds(scenarios: list[Scenario], n_seeds: int) -> list[tuple[str, 
                 out.append((sc.name, {"failed": g["failed"]}))
                 continue
             res = g["result"]
-            out.append((sc.name, {a: error_metrics(getattr(res, f"{a}_deg"), getattr(sim.truth, f"{a}_deg"),
-                                                   getattr(res, f"{a}_sd_deg")) for a in ANGLES}))
+            metrics = {a: error_metrics(getattr(res, f"{a}_deg"), getattr(sim.truth, f"{a}_deg"),
+                                        getattr(res, f"{a}_sd_deg")) for a in ANGLES}
+            if with_peer:
+                p = run_peer(sim.recording, sc.side, sim.truth.standing_window_s)
+                for a in ANGLES:
+                    ok = "out" in p and "failed" not in p
+                    metrics[a]["peer_rmse"] = (error_metrics(p["out"][f"{a}_deg"], getattr(sim.truth, f"{a}_deg"))
+                                               ["rmse"] if ok else math.nan)
+            out.append((sc.name, metrics))
         print(f"  calibration seeds {k + 1}/{n_seeds} done", flush=True)
     return out
+
+
+def peer_comparison_over_seeds(extra: list[tuple[str, dict]]) -> dict:
+    """genulab vs peer RMSE over the extra seeds: wins / compared, and the losses (scenario, angle, both RMSE)."""
+    wins, compared, losses = 0, 0, []
+    for name, m in extra:
+        if "failed" in m:
+            continue
+        for a in ANGLES:
+            peer = m[a].get("peer_rmse", math.nan)
+            if not math.isfinite(peer):
+                continue
+            compared += 1
+            if m[a]["rmse"] < peer:
+                wins += 1
+            else:
+                losses.append((name, SHORT[a], m[a]["rmse"], peer))
+    return {"wins": wins, "compared": compared, "losses": losses}
 
 
 def coverage_calibration(results: list[ScenarioResult], extra: list[tuple[str, dict]]) -> dict:
@@ -475,8 +501,15 @@ def main(argv: list[str] | None = None) -> int:
     print_table(results)
     if args.seeds > 0:
         print(f"\ncalibration: {args.seeds} more seed(s) of each selected scenario, genulab only …", flush=True)
-    cal = coverage_calibration(results, run_extra_seeds(scenarios, max(0, args.seeds)))
+    extra = run_extra_seeds(scenarios, max(0, args.seeds), with_peer=not args.no_peer)
+    cal = coverage_calibration(results, extra)
     print_calibration(cal)
+    versus = peer_comparison_over_seeds(extra)
+    if versus["compared"]:
+        print(f"\ngenulab vs peer on the {args.seeds} calibration seed(s) (not a target, the same comparison on "
+              f"more recordings): genulab RMSE lower on {versus['wins']} of {versus['compared']} angles")
+        for name, angle, mine, peer in versus["losses"]:
+            print(f"  not lower: {name} / {angle}: genulab {mine:.2f}° vs peer {peer:.2f}°")
     misses, peer_failures = check_targets(results)
     misses += calibration_misses(cal)
     print("\ntargets: genulab RMSE flexion/varus/rotation ≤ 1.0/1.5/2.0° (≤ 2.0/2.0/3.0° with soft tissue), "
@@ -499,7 +532,8 @@ def main(argv: list[str] | None = None) -> int:
         print("TARGETS MET")
 
     if args.json_path:
-        doc = {"scenarios": [r.to_dict() for r in results], "coverage_calibration": _jsonable(cal), "targets": {
+        doc = {"scenarios": [r.to_dict() for r in results], "coverage_calibration": _jsonable(cal),
+               "peer_comparison_calibration_seeds": _jsonable(versus), "targets": {
             "rmse_deg": {"no_soft_tissue": RMSE_TARGET[False], "soft_tissue": RMSE_TARGET[True]},
             "pooled_coverage_pct": list(COVERAGE_RANGE), "beat_peer": True},
             "misses": misses, "peer_failures": peer_failures, "targets_met": not misses}
