@@ -125,19 +125,37 @@ def _principal_axis(gyr: np.ndarray) -> np.ndarray:
     return v[:, -1]
 
 
-def _residuals(params, j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, dga, dgb, gyro_scale, gauge_weight):
+def _lever_matrices(gyr: np.ndarray, dgyr: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) K with ``ω × (ω × p) + ω̇ × p = K p``: ω ωᵀ − |ω|² I + [ω̇]×.
+
+    Precomputed once per fit, so that each residual evaluation is one matrix-vector product per sample
+    instead of three cross products (the least-squares fit evaluates the residuals hundreds of times).
+    """
+    k = gyr[:, :, None] * gyr[:, None, :] - np.einsum("ij,ij->i", gyr, gyr)[:, None, None] * np.eye(3)
+    k[:, 0, 1] -= dgyr[:, 2]
+    k[:, 0, 2] += dgyr[:, 1]
+    k[:, 1, 0] += dgyr[:, 2]
+    k[:, 1, 2] -= dgyr[:, 0]
+    k[:, 2, 0] -= dgyr[:, 1]
+    k[:, 2, 1] += dgyr[:, 0]
+    return k
+
+
+def _residuals(params, j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, ka, kb, gyro_scale, gauge_weight):
+    """ga, gb (m, 3) rad/s; aa, ab (m, 3) m/s²; ka, kb (m, 3, 3) from :func:`_lever_matrices`."""
     ja = _axis_from(j_a0, e1a, e2a, params[0], params[1])
     jb = _axis_from(j_b0, e1b, e2b, params[2], params[3])
     pa = params[4:7]
     pb = params[7:10]
-    # gyro: squared perpendicular rates agree (smooth, speed-weighted); scaled back to rad/s
-    ca = np.cross(ga, ja)
-    cb = np.cross(gb, jb)
-    r_gyr = (np.einsum("ij,ij->i", ca, ca) - np.einsum("ij,ij->i", cb, cb)) / gyro_scale
-    a_ja = aa + np.cross(ga, np.cross(ga, pa)) + np.cross(dga, pa)
-    a_jb = ab + np.cross(gb, np.cross(gb, pb)) + np.cross(dgb, pb)
+    # gyro: squared perpendicular rates agree (smooth, speed-weighted); scaled back to rad/s.
+    # |ω × j|² = |ω|² − (ω·j)² for a unit j
+    perp_a = np.einsum("ij,ij->i", ga, ga) - (ga @ ja) ** 2
+    perp_b = np.einsum("ij,ij->i", gb, gb) - (gb @ jb) ** 2
+    r_gyr = (perp_a - perp_b) / gyro_scale
+    a_ja = aa + ka @ pa
+    a_jb = ab + kb @ pb
     r_par = a_ja @ ja - a_jb @ jb
-    r_mag = np.linalg.norm(a_ja, axis=1) - np.linalg.norm(a_jb, axis=1)
+    r_mag = np.sqrt(np.einsum("ij,ij->i", a_ja, a_ja)) - np.sqrt(np.einsum("ij,ij->i", a_jb, a_jb))
     # gauge: the axis point closest to both sensors satisfies p_A·j_A + p_B·j_B = 0
     r_gauge = gauge_weight * np.array([pa @ ja + pb @ jb])
     # weak ridge: a still segment's lever arm is unobservable (ω ≈ 0) and would otherwise drift to metres,
@@ -159,7 +177,7 @@ def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.
     idx = select_samples(thigh_gyr, shank_gyr, max_samples)
     ga, gb = thigh_gyr[idx], shank_gyr[idx]
     aa, ab = thigh_acc[idx], shank_acc[idx]
-    dga, dgb = thigh_dgyr[idx], shank_dgyr[idx]
+    ka, kb = _lever_matrices(ga, thigh_dgyr[idx]), _lever_matrices(gb, shank_dgyr[idx])
     exc_a = float(np.sqrt(np.mean(np.sum(ga**2, axis=1))))
     exc_b = float(np.sqrt(np.mean(np.sum(gb**2, axis=1))))
     gyro_scale = 2.0 * max(exc_a, exc_b, 1e-3)
@@ -183,7 +201,7 @@ def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.
                 j_b0 = sign * jb0 / np.linalg.norm(jb0)
                 e1a, e2a = _tangent_basis(j_a0)
                 e1b, e2b = _tangent_basis(j_b0)
-                args = (j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, dga, dgb, gyro_scale, gauge_weight)
+                args = (j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, ka, kb, gyro_scale, gauge_weight)
                 x0 = np.zeros(10)
                 try:
                     # a short run per start is enough to rank them; only the best is polished below
