@@ -12,7 +12,8 @@ Two set-ups give the two sensors a knee needs:
   on its own SampleTimeFine clock (10 kHz ticks, unwrapped, → sample slots at the configured rate; a
   PacketCounter/SampleTimeFine gap is a lost sample).  Two MTis without a sync cable have independent
   clocks, so the offset between the two streams is estimated once from the host arrival times:
-  for each device the lower envelope of (arrival − device time) — the least-delayed packets — gives the
+  for each device the lower envelope of (arrival − device time) — the least-delayed packets, as a low
+  percentile so that one unusually early packet does not set it — gives the
   host time of its first sample, the slope of that envelope the device-clock rate (so a simulator running
   faster than real time is handled too).  The shank stream is shifted by the rounded difference in
   samples.  The alignment is therefore good to a fraction of a sample, not exact; the residual is in
@@ -231,22 +232,29 @@ class _AwindaTrack(_Track):
 # clock offset of two MTis
 # ----------------------------------------------------------------------------------------------------
 
+ENVELOPE_PERCENTILE = 10.0        # "least delayed" = this percentile of the delays, not the single minimum
+
+
 def _envelope_line(tau: np.ndarray, host: np.ndarray) -> tuple[float, float]:
-    """Lower envelope ``host ≈ a + b·tau`` of (device time, arrival) points: slope between the
-    least-delayed points of the first and last third, then ``a = min(host − b·tau)``."""
+    """Lower envelope ``host ≈ a + b·tau`` of (device time, arrival) points: slope between the low
+    percentiles of the first and last third, then ``a`` = the low percentile of ``host − b·tau``.
+
+    Why a percentile and not the minimum: a single packet can arrive with less delay than all the others
+    of its stream (the first one, released together with the GoToMeasurement acknowledgement, skips the
+    frame parser's look-ahead wait), and the other stream has no such packet; the minimum then shifts one
+    stream's line by most of a packet interval and the two clocks look up to half a sample apart.
+    """
     if tau.size < 2 or tau[-1] - tau[0] <= 0:
         return (float(host.min()) if host.size else 0.0), 1.0
     b = float(np.polyfit(tau, host, 1)[0]) if tau.size > 2 else 1.0
     n3 = max(1, tau.size // 3)
-    for _ in range(3):
-        r = host - b * tau
-        i = int(np.argmin(r[:n3]))
-        j = tau.size - n3 + int(np.argmin(r[-n3:]))
-        if tau[j] - tau[i] <= 0:
-            break
-        b = float((host[j] - host[i]) / (tau[j] - tau[i]))
+    span = float(np.median(tau[-n3:]) - np.median(tau[:n3]))
+    if span > 0:
+        for _ in range(3):
+            r = host - b * tau
+            b += float(np.percentile(r[-n3:], ENVELOPE_PERCENTILE) - np.percentile(r[:n3], ENVELOPE_PERCENTILE)) / span
     b = b if b > 0 else 1.0
-    return float(np.min(host - b * tau)), b
+    return float(np.percentile(host - b * tau, ENVELOPE_PERCENTILE)), b
 
 
 def estimate_slot_shift(ref: np.ndarray, other: np.ndarray, rate_hz: float) -> tuple[int, float, float]:
@@ -260,8 +268,8 @@ def estimate_slot_shift(ref: np.ndarray, other: np.ndarray, rate_hz: float) -> t
     a_r, b_r = _envelope_line(ref[:, 0], ref[:, 1])
     a_o, b_o = _envelope_line(other[:, 0], other[:, 1])
     b = 0.5 * (b_r + b_o)
-    a_r = float(np.min(ref[:, 1] - b * ref[:, 0]))
-    a_o = float(np.min(other[:, 1] - b * other[:, 0]))
+    a_r = float(np.percentile(ref[:, 1] - b * ref[:, 0], ENVELOPE_PERCENTILE))
+    a_o = float(np.percentile(other[:, 1] - b * other[:, 0], ENVELOPE_PERCENTILE))
     x = (a_o - a_r) * rate_hz / b
     k = int(round(x))
     return k, x - k, b

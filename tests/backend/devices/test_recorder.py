@@ -279,3 +279,17 @@ def test_estimate_slot_shift():
         oth_host = t0 + b * (tau + true_shift / 100) + rng.exponential(2e-4 * b, tau.size)
         k, resid, scale = estimate_slot_shift(np.c_[tau, ref_host], np.c_[tau, oth_host], 100)
         assert k == true_shift and abs(resid) < 0.1 and scale == pytest.approx(b, rel=1e-3)
+
+
+def test_estimate_slot_shift_ignores_one_early_packet():
+    # What the serial link does: every frame waits ~0.9 packet interval for the next frame's first byte
+    # (look-ahead), except the reference's first one, which comes with the GoToMeasurement acknowledgement.
+    # With the minimum as the envelope that one packet moved the reference's line by 0.9 sample
+    # (measured on the device simulators: residual 0.2–0.45 sample for a true offset of exactly 1).
+    rng = np.random.default_rng(1)
+    tau = np.arange(150) / 100
+    ref_host = 10.0 + tau + 0.0088 + rng.exponential(2e-4, tau.size)
+    ref_host[0] = 10.0
+    oth_host = 10.0 + tau + 0.01 + 0.0088 + rng.exponential(2e-4, tau.size)
+    k, resid, scale = estimate_slot_shift(np.c_[tau, ref_host], np.c_[tau, oth_host], 100)
+    assert k == 1 and abs(resid) < 0.1 and scale == pytest.approx(1.0, rel=1e-3)
