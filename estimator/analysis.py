@@ -332,7 +332,16 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     q_ts = relative_segment_rotation(pass2.q_world_thigh, pass2.q_world_shank, seg_a, seg_b)
     flex, var, rot = knee_angles(q_ts, side)
     # the axis term grows with the flexion away from the standing pose that defined the frames
-    sd = angle_uncertainty(_angle_sd(q_ts, pass2, seg_b, side), flex - np.mean(flex[st]), misfit, s)
+    uncertainty_settings = s
+    if vertical_axis or not standing.found_standing:
+        # outside what the model was calibrated on (standing knees with a horizontal axis): keep the
+        # filter's own, conservative sd unscaled.  On the encoder rig (bench/real.py, no standing, one trial
+        # with a vertical axis) the scaled band covered only 17–82 % of the samples on two of four trials.
+        uncertainty_settings = replace(s, uncertainty_smoother=(1.0, 1.0, 1.0))
+        warnings.append("the uncertainty band is the filter's own, wider one: its calibration assumes a "
+                        "recording that starts with quiet standing on a knee with a horizontal axis")
+    sd = angle_uncertainty(_angle_sd(q_ts, pass2, seg_b, side), flex - np.mean(flex[st]), misfit,
+                           uncertainty_settings)
     if calibration == "photo":
         # the photo measurement is one constant error for the whole recording; flexion ≈ thigh − shank
         # sagittal tilt, varus ≈ shank − thigh frontal tilt (estimator.alignment), so their variances add

@@ -147,6 +147,12 @@ def test_recording_without_quiet_standing_warns_and_still_gives_angles():
     kin = analyze(cut, "right")
     assert not kin.quality.standing_found
     assert any("no quiet standing" in w for w in kin.quality.warnings), kin.quality.warnings
+    # outside the calibration's domain the band is the filter's own, unscaled one, and says so
+    assert any("uncertainty band is the filter's own" in w for w in kin.quality.warnings)
+    walking = analyze(Recording(rec.time_s, rec.thigh_acc, rec.thigh_gyr, rec.shank_acc, rec.shank_gyr,
+                                source="with standing"), "right")
+    assert not any("uncertainty band" in w for w in walking.quality.warnings)
+    assert np.median(kin.varus_sd_deg) > 1.5 * np.median(walking.varus_sd_deg[keep])
     est = angles(kin)
     assert est.shape == (3, cut.n_samples) and np.all(np.isfinite(est)) and np.all(np.isfinite(sds(kin)))
     # relative to a mid-stride "neutral" pose, but the knee's motion is still there
