@@ -272,6 +272,8 @@ def check_targets(results: list[ScenarioResult]) -> tuple[list[str], list[str]]:
         if r.peer_failed:
             peer_failures.append(f"{name}: peer failed ({r.peer_failed}) — not compared")
             continue
+        if not r.peer:  # --no-peer
+            continue
         for a in ANGLES:
             pm = r.peer[a]
             if pm["nan_fraction"] == 1.0:
