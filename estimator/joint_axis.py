@@ -45,6 +45,10 @@ ACC_WEIGHT = 0.1
 PARALLEL_WEIGHT = 0.005
 MAX_SAMPLES = 2000
 RIDGE_WEIGHT = 0.02  # relative to the gauge weight, per metre of lever arm
+# weak prior of each axis towards its start (relative to the gauge weight, per radian): a still segment's
+# axis is free about gravity (the paper's robot test), a flat valley in which the fit used to stop at its
+# evaluation budget wherever rounding took it; 1° away costs ~1e-4 of a typical data fit elsewhere
+AXIS_PRIOR_WEIGHT = 0.01
 
 
 @dataclass(frozen=True)
@@ -161,7 +165,8 @@ def _residuals(params, j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, ka, kb, g
     # weak ridge: a still segment's lever arm is unobservable (ω ≈ 0) and would otherwise drift to metres,
     # where gyro noise × lever arm ruins the joint-centre constraint; 0.1 m costs ~1 % of a typical data fit
     r_ridge = RIDGE_WEIGHT * gauge_weight * np.concatenate([pa, pb])
-    return np.concatenate([r_gyr, PARALLEL_WEIGHT * r_par, ACC_WEIGHT * r_mag, r_gauge, r_ridge])
+    r_axis_prior = AXIS_PRIOR_WEIGHT * gauge_weight * params[:4]
+    return np.concatenate([r_gyr, PARALLEL_WEIGHT * r_par, ACC_WEIGHT * r_mag, r_gauge, r_ridge, r_axis_prior])
 
 
 def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.ndarray,
