@@ -53,12 +53,32 @@ def knee_angles(q_thigh_shank: np.ndarray, side: str) -> tuple[np.ndarray, np.nd
     return -a, s * b, s * c
 
 
-def knee_angles_jacobian(q_thigh_shank: np.ndarray, side: str, step: float = 1e-6) -> np.ndarray:
+def knee_angles_jacobian(q_thigh_shank: np.ndarray, side: str) -> np.ndarray:
     """d(flexion, varus, internal_rotation) / dδ, shape ``(..., 3, 3)``.
 
     δ is a small rotation vector [rad] applied on the right, in shank-segment coordinates:
-    ``q' = q_thigh_shank ⊗ exp(δ)``.  Central differences; used for the delta-method uncertainty.
+    ``q' = q_thigh_shank ⊗ exp(δ)``; used for the delta-method uncertainty.  Closed form: with
+    R = Rz(a)·Rx(b)·Ry(c), a right perturbation is δ = m_a da + m_b db + m_c dc with
+    m_a = Ry(c)ᵀRx(b)ᵀe_z = (−sin c cos b, sin b, cos c cos b), m_b = Ry(c)ᵀe_x = (cos c, 0, sin c),
+    m_c = e_y; inverted by hand (singular only at cos b = 0, far outside a knee's range).
+    :func:`knee_angles_jacobian_numeric` is the central-difference reference it is tested against.
     """
+    sign = _side_sign(side)
+    r = qt.to_matrix(np.asarray(q_thigh_shank, dtype=float))
+    sb = np.clip(r[..., 2, 1], -1.0, 1.0)
+    cb = np.sqrt(1.0 - sb**2)
+    c = np.arctan2(-r[..., 2, 0], r[..., 2, 2])
+    sc, cc = np.sin(c), np.cos(c)
+    zero, one = np.zeros_like(sb), np.ones_like(sb)
+    # rows: da, db, dc as functions of δ; then flexion = −a, varus = s·b, rotation = s·c
+    jac = np.stack([np.stack([sc / cb, zero, -cc / cb], axis=-1),
+                    np.stack([sign * cc, zero, sign * sc], axis=-1),
+                    np.stack([sign * sb * sc / cb, sign * one, -sign * sb * cc / cb], axis=-1)], axis=-2)
+    return jac
+
+
+def knee_angles_jacobian_numeric(q_thigh_shank: np.ndarray, side: str, step: float = 1e-6) -> np.ndarray:
+    """Reference for :func:`knee_angles_jacobian`: central differences of :func:`knee_angles`."""
     q = np.asarray(q_thigh_shank, dtype=float)
     jac = np.empty(q.shape[:-1] + (3, 3))
     for k in range(3):

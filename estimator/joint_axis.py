@@ -169,6 +169,58 @@ def _residuals(params, j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, ka, kb, g
     return np.concatenate([r_gyr, PARALLEL_WEIGHT * r_par, ACC_WEIGHT * r_mag, r_gauge, r_ridge, r_axis_prior])
 
 
+def _axis_derivatives(j0, e1, e2, a, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit axis j = normalize(j0 + a·e1 + b·e2) and its derivatives dj/da, dj/db (3,)."""
+    v = j0 + a * e1 + b * e2
+    norm = np.linalg.norm(v)
+    j = v / norm
+    project = np.eye(3) - np.outer(j, j)
+    return j, project @ e1 / norm, project @ e2 / norm
+
+
+def _jacobian(params, j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, ka, kb, gyro_scale, gauge_weight):
+    """Closed-form d(residuals)/d(params), rows in :func:`_residuals`' order, shape (3m + 11, 10).
+
+    Why: the fit evaluates the Jacobian ~30 times; by finite differences each costs 10 residual
+    evaluations.  ``tests/estimator/test_joint_axis.py`` checks it against finite differences.
+    """
+    ja, dja_a, dja_b = _axis_derivatives(j_a0, e1a, e2a, params[0], params[1])
+    jb, djb_a, djb_b = _axis_derivatives(j_b0, e1b, e2b, params[2], params[3])
+    pa, pb = params[4:7], params[7:10]
+    m = ga.shape[0]
+    jac = np.zeros((3 * m + 11, 10))
+    # gyro rows: (|ga|² − (ga·ja)² − |gb|² + (gb·jb)²) / scale
+    ga_j, gb_j = ga @ ja, gb @ jb
+    jac[:m, 0] = -2.0 * ga_j * (ga @ dja_a) / gyro_scale
+    jac[:m, 1] = -2.0 * ga_j * (ga @ dja_b) / gyro_scale
+    jac[:m, 2] = 2.0 * gb_j * (gb @ djb_a) / gyro_scale
+    jac[:m, 3] = 2.0 * gb_j * (gb @ djb_b) / gyro_scale
+    # parallel rows: PARALLEL_WEIGHT · (a_jA·jA − a_jB·jB), a_j = a + K p
+    a_ja, a_jb = aa + ka @ pa, ab + kb @ pb
+    rows = slice(m, 2 * m)
+    jac[rows, 0] = PARALLEL_WEIGHT * (a_ja @ dja_a)
+    jac[rows, 1] = PARALLEL_WEIGHT * (a_ja @ dja_b)
+    jac[rows, 2] = -PARALLEL_WEIGHT * (a_jb @ djb_a)
+    jac[rows, 3] = -PARALLEL_WEIGHT * (a_jb @ djb_b)
+    jac[rows, 4:7] = PARALLEL_WEIGHT * np.einsum("i,nij->nj", ja, ka)
+    jac[rows, 7:10] = -PARALLEL_WEIGHT * np.einsum("i,nij->nj", jb, kb)
+    # magnitude rows: ACC_WEIGHT · (|a_jA| − |a_jB|)
+    unit_a = a_ja / np.sqrt(np.einsum("ij,ij->i", a_ja, a_ja))[:, None]
+    unit_b = a_jb / np.sqrt(np.einsum("ij,ij->i", a_jb, a_jb))[:, None]
+    rows = slice(2 * m, 3 * m)
+    jac[rows, 4:7] = ACC_WEIGHT * np.einsum("ni,nij->nj", unit_a, ka)
+    jac[rows, 7:10] = -ACC_WEIGHT * np.einsum("ni,nij->nj", unit_b, kb)
+    # gauge row: w · (pA·jA + pB·jB)
+    g = 3 * m
+    jac[g, 0], jac[g, 1] = gauge_weight * (pa @ dja_a), gauge_weight * (pa @ dja_b)
+    jac[g, 2], jac[g, 3] = gauge_weight * (pb @ djb_a), gauge_weight * (pb @ djb_b)
+    jac[g, 4:7], jac[g, 7:10] = gauge_weight * ja, gauge_weight * jb
+    # ridge rows (lever arms) and axis-prior rows: linear
+    jac[g + 1:g + 7, 4:10] = RIDGE_WEIGHT * gauge_weight * np.eye(6)
+    jac[g + 7:g + 11, 0:4] = AXIS_PRIOR_WEIGHT * gauge_weight * np.eye(4)
+    return jac
+
+
 def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.ndarray,
                    shank_acc: np.ndarray, shank_gyr: np.ndarray, shank_dgyr: np.ndarray,
                    *, max_samples: int = MAX_SAMPLES) -> JointModel:
@@ -210,8 +262,8 @@ def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.
                 x0 = np.zeros(10)
                 try:
                     # a short run per start is enough to rank them; only the best is polished below
-                    sol = least_squares(_residuals, x0, args=args, method="trf", loss="soft_l1",
-                                        f_scale=0.05, x_scale="jac", max_nfev=15, tr_solver="lsmr")
+                    sol = least_squares(_residuals, x0, jac=_jacobian, args=args, method="trf",
+                                        loss="soft_l1", f_scale=0.05, x_scale="jac", max_nfev=15, tr_solver="lsmr")
                 except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - degenerate data
                     continue
                 if best is None or sol.cost < best[0].cost:
@@ -220,8 +272,8 @@ def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.
         raise ValueError("joint axis identification failed: not enough motion")
     sol, args = best
     if sol.status == 0:  # stopped by the evaluation budget: continue from where it got to
-        sol = least_squares(_residuals, sol.x, args=args, method="trf", loss="soft_l1", f_scale=0.05,
-                            x_scale="jac", max_nfev=100, tr_solver="lsmr")
+        sol = least_squares(_residuals, sol.x, jac=_jacobian, args=args, method="trf", loss="soft_l1",
+                            f_scale=0.05, x_scale="jac", max_nfev=100, tr_solver="lsmr")
     j_a0, e1a, e2a, j_b0, e1b, e2b = args[:6]
     ja = _axis_from(j_a0, e1a, e2a, sol.x[0], sol.x[1])
     jb = _axis_from(j_b0, e1b, e2b, sol.x[2], sol.x[3])

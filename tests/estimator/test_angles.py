@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from estimator import quaternion as qt
-from estimator.angles import knee_angles, knee_angles_jacobian, knee_rotation
+from estimator.angles import knee_angles, knee_angles_jacobian, knee_angles_jacobian_numeric, knee_rotation
 from estimator.calibration import segment_frame
 
 
@@ -44,6 +44,14 @@ def test_jacobian_matches_finite_rotation():
     lin = np.array(knee_angles(q, "right")) + jac @ d
     got = np.array(knee_angles(qt.multiply(q, qt.from_rotvec(d)), "right"))
     assert np.allclose(lin, got, atol=1e-7)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_closed_form_jacobian_equals_central_differences(side):
+    rng = np.random.default_rng(7)
+    n = 500
+    q = knee_rotation(rng.uniform(-0.3, 2.6, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-0.8, 0.8, n), side)
+    np.testing.assert_allclose(knee_angles_jacobian(q, side), knee_angles_jacobian_numeric(q, side), atol=1e-8)
 
 
 def test_segment_frame_axes():

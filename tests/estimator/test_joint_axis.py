@@ -192,3 +192,35 @@ def test_joint_center_acceleration_is_one_vector_seen_from_both_segments():
     origin = np.linalg.norm(qt.rotate(tr.q_world_thigh_sensor, rec.thigh_acc)
                             - qt.rotate(tr.q_world_shank_sensor, rec.shank_acc), axis=1)
     assert origin.max() > 1.0
+
+
+# ----------------------------------------------------------------------------- closed-form Jacobian
+
+def test_identification_jacobian_equals_finite_differences():
+    """The closed-form Jacobian handed to least_squares is the derivative of the residuals it fits."""
+    from scipy.optimize._numdiff import approx_derivative
+
+    from estimator import joint_axis as ja
+    from estimator.conditioning import lowpass
+
+    rec = simulate("gait", seed=3).recording
+    rate = rec.rate_hz
+    ga, gb = (lowpass(g, rate, 0.3 * rate) for g in (rec.thigh_gyr, rec.shank_gyr))
+    aa, ab = (lowpass(a, rate, 0.3 * rate) for a in (rec.thigh_acc, rec.shank_acc))
+    idx = ja.select_samples(ga, gb)[:300]
+    ka = ja._lever_matrices(ga[idx], angular_acceleration(ga, rate)[idx])
+    kb = ja._lever_matrices(gb[idx], angular_acceleration(gb, rate)[idx])
+    j_a0 = np.array([0.1, 0.2, 0.97]) / np.linalg.norm([0.1, 0.2, 0.97])
+    j_b0 = np.array([0.0, -0.3, 0.95]) / np.linalg.norm([0.0, -0.3, 0.95])
+    args = (j_a0, *ja._tangent_basis(j_a0), j_b0, *ja._tangent_basis(j_b0), ga[idx], gb[idx], aa[idx], ab[idx],
+            ka, kb, 2.0, np.sqrt(idx.size))
+    x = np.array([0.05, -0.02, 0.1, 0.03, 0.02, -0.1, 0.05, -0.03, 0.2, 0.01])
+    numeric = approx_derivative(lambda p: ja._residuals(p, *args), x, method="3-point")
+    closed = ja._jacobian(x, *args)
+    assert closed.shape == numeric.shape
+    np.testing.assert_allclose(closed, numeric, atol=1e-6 * np.abs(numeric).max())
+    # the lever-arm matrices are the cross products they replace
+    p = np.array([0.03, -0.2, 0.05])
+    np.testing.assert_allclose(aa[idx] + ka @ p,
+                               joint_center_acceleration(aa[idx], ga[idx], angular_acceleration(ga, rate)[idx], p),
+                               atol=1e-12)
