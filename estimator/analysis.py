@@ -67,10 +67,10 @@ class EstimatorSettings:
     # chord = 2·sin(|flexion − flexion_standing|/2)
     # fitted by maximum likelihood, then scaled to 95 % pooled ±2·sd coverage, on simulated recordings whose
     # seeds differ from bench/accuracy.py's: ``python bench/calibrate_uncertainty.py`` prints these values.
-    uncertainty_smoother: tuple[float, float, float] = (0.219, 0.407, 0.260)  # scale of the smoothed sd
-    uncertainty_axis: tuple[float, float, float] = (0.086 * DEG, 0.135 * DEG, 0.162 * DEG)  # rad per unit chord
+    uncertainty_smoother: tuple[float, float, float] = (0.151, 0.345, 0.223)  # scale of the smoothed sd
+    uncertainty_axis: tuple[float, float, float] = (0.078 * DEG, 0.132 * DEG, 0.142 * DEG)  # rad per unit chord
     misfit_reference: float = 0.1  # pass-2 joint-centre misfit, in units of its assumed noise
-    misfit_exponent: tuple[float, float, float] = (0.865, 0.258, 0.350)
+    misfit_exponent: tuple[float, float, float] = (1.121, 0.396, 0.491)
     # process noise
     gyro_noise_min: float = 0.005 * DEG  # rad/s/√Hz floor for the measured white noise
     gyro_noise_default: float = 0.03 * DEG
