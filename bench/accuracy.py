@@ -15,8 +15,9 @@ Targets (summary at the end; figures only, nothing is asserted, exit code 0):
 * genulab RMSE flexion ≤ 1.0°, varus ≤ 1.5°, rotation ≤ 2.0° on every scenario without soft-tissue artefact,
   ≤ 2.0° / 2.0° / 3.0° with it;
 * coverage 90–99 % per angle, pooled over the simulated recordings (each recording weighted equally): the
-  15 scenarios here plus ``--seeds`` (default 4) more seeds of each, genulab only, whose seeds differ from
-  both these and the ones the uncertainty model was fitted on (bench/calibrate_uncertainty.py).  Why pooled:
+  15 scenarios here plus ``--seeds`` (default 4) more seeds of each (the peer runs on them too), whose
+  seeds differ from both these and the ones the uncertainty model was fitted on
+  (bench/calibrate_uncertainty.py).  Why pooled:
   a recording's error is dominated by one draw of its calibration error (the flexion axis is off by a
   fraction of a degree, a constant for the whole recording), so a calibrated band covers most recordings
   completely and a few only in part — per-recording coverage is printed (· outside 90–99 %) and summarised,
@@ -40,7 +41,7 @@ import re
 import sys
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -288,61 +289,40 @@ def check_targets(results: list[ScenarioResult]) -> tuple[list[str], list[str]]:
     return misses, peer_failures
 
 
-def run_extra_seeds(scenarios: list[Scenario], n_seeds: int, with_peer: bool) -> list[tuple[str, dict]]:
-    """Seeds ``seed + EXTRA_SEED_OFFSET + 1000·k`` (k = 0…n−1): [(scenario, {angle: metrics})]; with the
-    peer, each metrics dict also has ``peer_rmse`` (NaN when the peer failed or is unavailable)."""
-    from estimator.simulate import simulate
-
+def run_extra_seeds(scenarios: list[Scenario], n_seeds: int, with_peer: bool) -> list[ScenarioResult]:
+    """Each scenario again with seeds ``seed + EXTRA_SEED_OFFSET + 1000·k`` (k = 0…n−1), as :func:`run_scenario`."""
     out = []
     for k in range(n_seeds):
-        for sc in scenarios:
-            kw = sc.kwargs()
-            kw["seed"] = sc.seed + EXTRA_SEED_OFFSET + 1000 * k
-            sim = simulate(sc.task, **kw)
-            g = run_genulab(sim.recording, sc.side)
-            if "failed" in g:
-                out.append((sc.name, {"failed": g["failed"]}))
-                continue
-            res = g["result"]
-            metrics = {a: error_metrics(getattr(res, f"{a}_deg"), getattr(sim.truth, f"{a}_deg"),
-                                        getattr(res, f"{a}_sd_deg")) for a in ANGLES}
-            if with_peer:
-                p = run_peer(sim.recording, sc.side, sim.truth.standing_window_s)
-                for a in ANGLES:
-                    ok = "out" in p and "failed" not in p
-                    metrics[a]["peer_rmse"] = (error_metrics(p["out"][f"{a}_deg"], getattr(sim.truth, f"{a}_deg"))
-                                               ["rmse"] if ok else math.nan)
-            out.append((sc.name, metrics))
+        out += [run_scenario(replace(sc, seed=sc.seed + EXTRA_SEED_OFFSET + 1000 * k), with_peer) for sc in scenarios]
         print(f"  calibration seeds {k + 1}/{n_seeds} done", flush=True)
     return out
 
 
-def peer_comparison_over_seeds(extra: list[tuple[str, dict]]) -> dict:
+def peer_comparison_over_seeds(extra: list[ScenarioResult]) -> dict:
     """genulab vs peer RMSE over the extra seeds: wins / compared, and the losses (scenario, angle, both RMSE)."""
     wins, compared, losses = 0, 0, []
-    for name, m in extra:
-        if "failed" in m:
+    for r in extra:
+        if r.genulab_failed or r.peer_failed or not r.peer:
             continue
         for a in ANGLES:
-            peer = m[a].get("peer_rmse", math.nan)
+            mine, peer = r.genulab[a]["rmse"], r.peer[a]["rmse"]
             if not math.isfinite(peer):
                 continue
             compared += 1
-            if m[a]["rmse"] < peer:
+            if mine < peer:
                 wins += 1
             else:
-                losses.append((name, SHORT[a], m[a]["rmse"], peer))
+                losses.append((r.scenario.name, SHORT[a], mine, peer))
     return {"wins": wins, "compared": compared, "losses": losses}
 
 
-def coverage_calibration(results: list[ScenarioResult], extra: list[tuple[str, dict]]) -> dict:
+def coverage_calibration(results: list[ScenarioResult], extra: list[ScenarioResult]) -> dict:
     """Per angle: pooled coverage (mean over recordings), per-recording min/max and share inside 90–99 %,
     mean sd and RMS error — over the benchmark recordings and the extra seeds."""
-    per_recording = [(r.scenario.name, r.genulab) for r in results if not r.genulab_failed]
-    per_recording += [(name, m) for name, m in extra if "failed" not in m]
+    per_recording = [r.genulab for r in results + extra if not r.genulab_failed]
     out = {}
     for a in ANGLES:
-        cov = np.array([m[a]["coverage_pct"] for _, m in per_recording])
+        cov = np.array([m[a]["coverage_pct"] for m in per_recording])
         bench_cov = np.array([r.genulab[a]["coverage_pct"] for r in results if not r.genulab_failed])
         out[a] = {"recordings": int(cov.size), "pooled_pct": float(cov.mean()) if cov.size else math.nan,
                   "bench_seeds_pooled_pct": float(bench_cov.mean()) if bench_cov.size else math.nan,
@@ -350,9 +330,9 @@ def coverage_calibration(results: list[ScenarioResult], extra: list[tuple[str, d
                   "max_pct": float(cov.max()) if cov.size else math.nan,
                   "inside_window_pct": float(100 * np.mean((cov >= COVERAGE_RANGE[0]) & (cov <= COVERAGE_RANGE[1])))
                   if cov.size else math.nan,
-                  "mean_sd_deg": float(np.mean([m[a]["mean_sd"] for _, m in per_recording])),
-                  "rms_error_deg": float(np.sqrt(np.mean([m[a]["rmse"] ** 2 for _, m in per_recording])))}
-    out["failed_recordings"] = [name for name, m in extra if "failed" in m]
+                  "mean_sd_deg": float(np.mean([m[a]["mean_sd"] for m in per_recording])),
+                  "rms_error_deg": float(np.sqrt(np.mean([m[a]["rmse"] ** 2 for m in per_recording])))}
+    out["failed_recordings"] = [r.scenario.name for r in extra if r.genulab_failed]
     return out
 
 
@@ -441,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", dest="json_path", default=None, help="write all figures to this JSON file")
     ap.add_argument("--no-peer", action="store_true", help="run only genulab (no comparison target)")
     ap.add_argument("--seeds", type=int, default=4, help="extra seeds per scenario for the pooled coverage "
-                    "(genulab only; default 4)")
+                    "and the wider peer comparison (default 4)")
     args = ap.parse_args(argv)
 
     if args.only:
@@ -502,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print_table(results)
     if args.seeds > 0:
-        print(f"\ncalibration: {args.seeds} more seed(s) of each selected scenario, genulab only …", flush=True)
+        print(f"\ncalibration: {args.seeds} more seed(s) of each selected scenario …", flush=True)
     extra = run_extra_seeds(scenarios, max(0, args.seeds), with_peer=not args.no_peer)
     cal = coverage_calibration(results, extra)
     print_calibration(cal)

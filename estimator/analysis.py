@@ -478,8 +478,9 @@ def angle_uncertainty(smoothed_sd: np.ndarray, flexion_from_standing: np.ndarray
     shape over time but several times its width (the fit scales it by 0.15–0.35 before the misfit
     factor); and the largest error it cannot see is the axis calibration: a flexion axis misplaced by a
     small angle ε in either segment shows up, after a flexion f, as a relative rotation error of
-    magnitude ε·2·sin(f/2) (the chord), zero in the standing pose that defines the frames.  The joint-centre misfit measures this recording's unmodelled
-    errors (accelerometer scale/bias, soft tissue) and widens both terms; the factor is ≥ 1.
+    magnitude ε·2·sin(f/2) (the chord), zero in the standing pose that defines the frames.  The
+    joint-centre misfit measures this recording's unmodelled errors (accelerometer scale/bias, soft
+    tissue) and widens both terms; the factor is ≥ 1.
     """
     s = settings
     factor = (1.0 + max(misfit, 0.0) / s.misfit_reference) ** np.asarray(s.misfit_exponent)

@@ -149,8 +149,7 @@ def test_recording_without_quiet_standing_warns_and_still_gives_angles():
     assert any("no quiet standing" in w for w in kin.quality.warnings), kin.quality.warnings
     # outside the calibration's domain the band is the filter's own, unscaled one, and says so
     assert any("uncertainty band is the filter's own" in w for w in kin.quality.warnings)
-    walking = analyze(Recording(rec.time_s, rec.thigh_acc, rec.thigh_gyr, rec.shank_acc, rec.shank_gyr,
-                                source="with standing"), "right")
+    walking = analyze(rec, "right")  # the same walk with its standing
     assert not any("uncertainty band" in w for w in walking.quality.warnings)
     assert np.median(kin.varus_sd_deg) > 1.5 * np.median(walking.varus_sd_deg[keep])
     est = angles(kin)
