@@ -11,8 +11,9 @@ Python subprocess, so that its peak memory is its own (the parent stays small, s
   2. ``analyze`` on the whole session ``--repeats`` times (default 3), best and all times reported,
   3. one more ``analyze`` under ``tracemalloc`` (peak of Python-visible allocations, numpy arrays included;
      not timed, tracemalloc slows allocation down).
-* **peer** child: imports, loads, runs ``peer_knee_angles`` once, timed, then once more under
-  ``tracemalloc`` unless ``--no-tracemalloc``.
+* **peer** child: imports, loads, runs ``peer_knee_angles`` ``--repeats`` times too, best and all times
+  reported (both methods are compared on their best run), then once more under ``tracemalloc`` unless
+  ``--no-tracemalloc``.
 
 Memory comes from the child's ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (peak RSS, KiB on Linux).  It is a
 high-water mark, so before each phase (cold call, timed runs, tracemalloc run) the mark is reset through
@@ -158,7 +159,7 @@ def child_genulab(data: str, repeats: int, trace: bool) -> dict:
     return out
 
 
-def child_peer(data: str, trace: bool) -> dict:
+def child_peer(data: str, repeats: int, trace: bool) -> dict:
     import qmt  # noqa: F401 - imported before the baseline, like genulab's imports
     import vqf  # noqa: F401
     from peer_qmt import peer_knee_angles
@@ -168,9 +169,12 @@ def child_peer(data: str, trace: bool) -> dict:
     out["peak_rss_mib"] = out["load_peak_rss_mib"]
 
     def timed():
-        t0 = time.perf_counter()
-        res = peer_knee_angles(rec, side, standing_window_s=standing)
-        out["times_s"] = [time.perf_counter() - t0]
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            res = peer_knee_angles(rec, side, standing_window_s=standing)
+            times.append(time.perf_counter() - t0)
+        out["times_s"] = times
         info = res["info"]
         out["failed_step"] = info.get("failed_step")
         out["error"] = info.get("error")
@@ -247,7 +251,7 @@ def _method_mib(r: dict) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Run time and peak memory on a long session: genulab vs the peer")
     ap.add_argument("--duration", type=float, default=600.0, help="session length, s (default 600 = 10 min)")
-    ap.add_argument("--repeats", type=int, default=3, help="timed genulab runs, best reported (default 3)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs of each method, best reported (default 3)")
     ap.add_argument("--no-peer", action="store_true", help="run only genulab")
     ap.add_argument("--no-tracemalloc", action="store_true", help="skip the extra run under tracemalloc")
     ap.add_argument("--timeout", type=float, default=3600.0, help="per child process, s")
@@ -265,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
             elif args.child == "genulab":
                 out = child_genulab(args.data, max(1, args.repeats), trace)
             else:
-                out = child_peer(args.data, trace)
+                out = child_peer(args.data, max(1, args.repeats), trace)
         except Exception as exc:  # noqa: BLE001 - report to the parent
             import traceback
             out = {"failed": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=4)}
@@ -311,12 +315,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  peer     FAILED: {p['failed']}")
         else:
             steps = ", ".join(f"{k} {v:.1f}" for k, v in p["step_timings_s"].items() if k != "total")
-            print(f"  peer     peer_knee_angles: {p['times_s'][0]:.2f} s (once; {steps} s)")
+            ts = ", ".join(f"{t:.2f}" for t in p["times_s"])
+            print(f"  peer     peer_knee_angles: best {min(p['times_s']):.2f} s of {len(p['times_s'])} ({ts} s; "
+                  f"steps of the last run: {steps} s)")
             print(f"  peer     {_mem_line(p)}")
             if p.get("failed_step"):
                 print(f"  peer     failed step {p['failed_step']}: {p['error']} (NaN angles; time still reported)")
     if p is not None and "failed" not in p and "failed" not in g:
-        ratio = min(g["times_s"]) / p["times_s"][0]
+        ratio = min(g["times_s"]) / min(p["times_s"])
         verdict = "target met" if ratio <= RATIO_TARGET else "TARGET MISSED"
         print(f"\ntime ratio genulab / peer = {ratio:.3f}  (target ≤ {RATIO_TARGET:g}: {verdict})")
         print(f"peak RSS genulab / peer = {g['peak_rss_mib']:.0f} / {p['peak_rss_mib']:.0f} MiB (whole child process); "

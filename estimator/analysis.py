@@ -62,15 +62,19 @@ class EstimatorSettings:
     node_rate_hz: float = 40.0
     axis_base: float = 0.3 * DEG
     axis_slope: float = 0.15
+    # axis refinement after pass 1 (refine_axes): a sample's weight in the principal direction is
+    # |ω_rel| · cos^power(angle between ω_rel and the axis), iterated from the unweighted direction
+    axis_refine_cos_power: float = 16.0  # half weight at 17° off the axis
+    axis_refine_iterations: int = 8
     # Uncertainty model, per angle (flexion, varus, internal rotation), docs/method.md §3.8:
     # sd = (1 + misfit/misfit_reference)^misfit_exponent · hypot(smoother·sd_smoothed, axis·chord),
     # chord = 2·sin(|flexion − flexion_standing|/2)
     # fitted by maximum likelihood, then scaled to 95 % pooled ±2·sd coverage, on simulated recordings whose
     # seeds differ from bench/accuracy.py's: ``python bench/calibrate_uncertainty.py`` prints these values.
-    uncertainty_smoother: tuple[float, float, float] = (0.151, 0.345, 0.223)  # scale of the smoothed sd
-    uncertainty_axis: tuple[float, float, float] = (0.078 * DEG, 0.132 * DEG, 0.142 * DEG)  # rad per unit chord
+    uncertainty_smoother: tuple[float, float, float] = (0.158, 0.259, 0.223)  # scale of the smoothed sd
+    uncertainty_axis: tuple[float, float, float] = (0.080 * DEG, 0.101 * DEG, 0.097 * DEG)  # rad per unit chord
     misfit_reference: float = 0.1  # pass-2 joint-centre misfit, in units of its assumed noise
-    misfit_exponent: tuple[float, float, float] = (1.121, 0.396, 0.491)
+    misfit_exponent: tuple[float, float, float] = (1.116, 0.488, 0.514)
     # process noise
     gyro_noise_min: float = 0.005 * DEG  # rad/s/√Hz floor for the measured white noise
     gyro_noise_default: float = 0.03 * DEG
@@ -291,7 +295,7 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         """Pass 1 on its nodes (no axis constraint) → refined axes, axis sign, segment frames → pass 2."""
         result1, nodes1, _ = run_smoother(s.node_rate_pass1_hz, start_joint.axis_thigh, start_joint.axis_shank,
                                        np.inf, full_rate=False)
-        refined = refine_axes(start_joint, result1, gyr_a[nodes1], gyr_b[nodes1])
+        refined = refine_axes(start_joint, result1, gyr_a[nodes1], gyr_b[nodes1], s)
         final_joint, seg_a, seg_b, flexion1, vertical = _resolve_sign_and_frames(result1, refined, grav_a, grav_b,
                                                                                  st, side)
         report("smoother pass 1", 0.55)
@@ -377,16 +381,27 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         side=side, quality=quality)
 
 
-def refine_axes(joint: JointModel, result: SmootherResult, gyr_a: np.ndarray, gyr_b: np.ndarray) -> JointModel:
-    """Re-estimate the flexion axis as the principal direction of the relative angular velocity.
+def refine_axes(joint: JointModel, result: SmootherResult, gyr_a: np.ndarray, gyr_b: np.ndarray,
+                settings: EstimatorSettings | None = None) -> JointModel:
+    """Re-estimate the flexion axis as the robust principal direction of the relative angular velocity.
 
     Seel's norm-matching cost (used for the first estimate) is biased by secondary knee rotations when a
     segment turns about an axis parallel to the knee axis (the thigh in gait and lunges): the secondary
     rates have no counterpart in the other frame and the optimum tilts the axis to create one.  Once the
     smoother has the relative orientation, the relative angular velocity ω_rel = ω_A − R_AB ω_B is
-    available directly; its principal direction is the mean flexion axis, with secondary rotations only
-    adding scatter.  Returned axes keep the sign of the input.
+    available directly, and the flexion axis is its dominant direction.
+
+    The plain principal direction (Σ ω ωᵀ) weights a sample by |ω|², so the fastest swings decide, and
+    every sample pulls, also where varus/rotation rates dominate (flexion turning points, standing
+    noise).  Secondary motion that happens to correlate with the flexion rate over one recording then
+    tilts the axis (0.2–0.5° on simulated lunges and gait).  Instead the sample weight is
+    |ω|·cos^p θ (θ = angle between ω_rel and the current axis; iteratively reweighted from the plain
+    direction): angular speed, as the paper weights its cost, and samples that are not flexion fade
+    out.  On 120 held-out simulated recordings (10 scenarios) this lowered the mean varus/rotation
+    RMSE on every scenario but one (soft tissue varus +0.02°); gait rotation 0.19 → 0.16°.
+    ``gyr_a``/``gyr_b`` (n, 3) rad/s at the smoother's nodes.  Returned axes keep the sign of the input.
     """
+    s = settings or EstimatorSettings()
     r_a = qt.to_matrix(result.q_world_thigh)
     r_b = qt.to_matrix(result.q_world_shank)
     w_a = np.einsum("nij,nj->ni", r_a, gyr_a - result.bias_thigh)  # world frame
@@ -396,15 +411,38 @@ def refine_axes(joint: JointModel, result: SmootherResult, gyr_a: np.ndarray, gy
     rel_b = np.einsum("nji,nj->ni", r_b, rel_world)  # shank sensor frame
     axes = []
     for rel, old in ((rel_a, joint.axis_thigh), (rel_b, joint.axis_shank)):
-        _, v = np.linalg.eigh(rel.T @ rel)
-        j = v[:, -1]
-        axes.append(j if j @ old >= 0 else -j)
+        axes.append(robust_principal_direction(rel, s.axis_refine_cos_power, s.axis_refine_iterations, old))
     # the relative sign comes from the smoothed relative orientation (the two axes are one physical line in
     # the world), not from the first estimate, whose relative sign is ambiguous for planar motion
     alignment = np.mean(np.einsum("nij,j,nik,k->n", r_a, axes[0], r_b, axes[1]))
     if alignment < 0:
         axes[1] = -axes[1]
     return replace(joint, axis_thigh=axes[0], axis_shank=axes[1])
+
+
+def robust_principal_direction(rates: np.ndarray, cos_power: float, iterations: int,
+                               sign_like: np.ndarray | None = None) -> np.ndarray:
+    """Unit axis (3,) along which the angular rates (n, 3) mostly point (sign of ``sign_like``).
+
+    Starts from the principal direction of Σ ω ωᵀ; then each iteration takes the principal direction
+    of Σ wᵢ ωᵢ ωᵢᵀ with wᵢ = cos^p θᵢ / |ωᵢ| (so a sample counts with |ω|·cos^p θ, not |ω|²).
+    ``cos_power = 0`` with ``iterations = 0`` is the plain principal direction.
+    """
+    speed = np.linalg.norm(rates, axis=1)
+    moving = speed > 1e-9
+    rates, speed = rates[moving], speed[moving]
+    axis = np.linalg.eigh(rates.T @ rates)[1][:, -1]
+    for _ in range(iterations):
+        cos = np.abs(rates @ axis) / speed
+        weight = cos**cos_power / speed
+        new = np.linalg.eigh((rates * weight[:, None]).T @ rates)[1][:, -1]
+        converged = abs(new @ axis) > np.cos(1e-6)
+        axis = new
+        if converged:
+            break
+    if sign_like is not None and axis @ sign_like < 0:
+        axis = -axis
+    return axis
 
 
 def _interval_rms(noise: np.ndarray, nodes: np.ndarray) -> np.ndarray:
@@ -475,7 +513,7 @@ def angle_uncertainty(smoothed_sd: np.ndarray, flexion_from_standing: np.ndarray
 
     Why not the smoothed sd alone: the smoother's noise model is deliberately conservative (pseudo-
     measurement noise inflated for time correlation, scale error as process noise), so it gives the band's
-    shape over time but several times its width (the fit scales it by 0.15–0.35 before the misfit
+    shape over time but several times its width (the fit scales it by 0.16–0.26 before the misfit
     factor); and the largest error it cannot see is the axis calibration: a flexion axis misplaced by a
     small angle ε in either segment shows up, after a flexion f, as a relative rotation error of
     magnitude ε·2·sin(f/2) (the chord), zero in the standing pose that defines the frames.  The

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from estimator.analysis import analyze
+from estimator.analysis import analyze, robust_principal_direction
 from estimator.recording import Recording, RecordingError
 from estimator.simulate import simulate
 
@@ -191,3 +191,48 @@ def test_sensors_that_are_not_a_knee_pair_are_flagged():
     # and the real knee pair is not flagged
     good = analyze(a, "right")
     assert not any("do not move like" in w for w in good.quality.warnings)
+
+
+def _angle_deg(a, b) -> float:
+    return float(np.degrees(np.arccos(min(1.0, abs(np.dot(a, b)) / np.linalg.norm(a) / np.linalg.norm(b)))))
+
+
+def test_robust_axis_ignores_secondary_rates_that_pull_the_plain_principal_direction():
+    """Fast flexion about Z plus slow rates 45° off it (a knee's varus/rotation near a turning point): the
+    plain principal direction tilts towards them, the |ω|·cos¹⁶θ-weighted one does not; sign and rest."""
+    rng = np.random.default_rng(3)
+    flexion_rate = rng.uniform(1.0, 5.0, 1000) * rng.choice([-1.0, 1.0], 1000)
+    rates = np.concatenate([flexion_rate[:, None] * [0.0, 0.0, 1.0],
+                            np.tile(0.5 * np.array([0.0, np.sqrt(0.5), np.sqrt(0.5)]), (200, 1)),
+                            np.zeros((50, 3))])  # standing still: no direction, must not give NaN
+    plain = robust_principal_direction(rates, 0.0, 0)
+    robust = robust_principal_direction(rates, 16.0, 8, sign_like=np.array([0.0, 0.0, -1.0]))
+    assert _angle_deg(plain, [0, 0, 1]) > 0.1  # the bias the weighting removes
+    assert _angle_deg(robust, [0, 0, 1]) < 0.02
+    assert robust[2] < 0 and np.all(np.isfinite(robust))
+
+
+def test_robust_axis_is_closer_to_the_anatomical_axis_on_noise_free_knees():
+    """On simulated lunges and walks without sensor noise, the relative angular velocity's robust direction
+    is nearer the knee's anatomical flexion axis than its plain principal direction (the secondary motion
+    of one recording correlates a little with the flexion rate and tilts the latter)."""
+    from estimator import quaternion as qt
+
+    plain, robust = [], []
+    for task in ("lunge", "gait"):
+        for seed in range(1, 5):
+            tr = simulate(task, seed=seed, noise="none", duration_s=30.0 if task == "gait" else None).truth
+            dt = float(np.mean(np.diff(tr.time_s)))
+            r_a, r_b = qt.to_matrix(tr.q_world_thigh_sensor), qt.to_matrix(tr.q_world_shank_sensor)
+
+            def body_rate(q):
+                dq = qt.multiply(qt.conjugate(q[:-1]), q[1:])
+                return 2.0 * dq[:, 1:] / dt
+
+            w_world = (np.einsum("nij,nj->ni", r_b[:-1], body_rate(tr.q_world_shank_sensor))
+                       - np.einsum("nij,nj->ni", r_a[:-1], body_rate(tr.q_world_thigh_sensor)))
+            rel_shank = np.einsum("nji,nj->ni", r_b[:-1], w_world)
+            plain.append(_angle_deg(robust_principal_direction(rel_shank, 0.0, 0), tr.joint_axis_shank_sensor))
+            robust.append(_angle_deg(robust_principal_direction(rel_shank, 16.0, 8), tr.joint_axis_shank_sensor))
+    assert np.mean(robust) < 0.8 * np.mean(plain), (plain, robust)
+    assert np.mean(robust) < 0.5, robust

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from pypdf import PdfReader
 
+from estimator import __version__ as estimator_version
 from tests.backend.report.conftest import CLINIC_A
 from tests.backend.report.pdfcheck import (colour_mask, find, font_embedding, lines, pages_text, printed,
                                            render_page)
@@ -100,7 +101,7 @@ def test_report_prints_the_apis_numbers(case, carla: Api, report_server):
         assert expected in first, expected
     everything = "\n".join(texts)
     assert case["note"] in everything
-    assert "Signature" in everything and "Report generated" in everything and "genulab 0.2.0" in everything
+    assert "Signature" in everything and "Report generated" in everything and f"genulab {estimator_version}" in everything
 
     _check_table(pdf, view)
     row2 = [ln for ln in lines(pdf) if ln.startswith("2 ") and ln.endswith("excluded")]
