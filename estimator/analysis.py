@@ -25,7 +25,8 @@ from estimator.alignment import PhotoAlignment, segment_frames
 from estimator.angles import knee_angles, knee_angles_jacobian
 from estimator.calibration import segment_frame_with_fallback
 from estimator.conditioning import angular_acceleration, find_standing_window, lowpass
-from estimator.joint_axis import JointModel, identify_joint, joint_center_acceleration, relative_sign_errors
+from estimator.joint_axis import (JointModel, identify_joint, joint_center_acceleration, lever_matrices,
+                                  relative_sign_errors)
 from estimator.recording import GRAVITY, Recording, check_plausible
 from estimator.smoother import E_UP, SmootherInputs, SmootherResult, preintegrate, smooth, to_full_rate
 
@@ -66,15 +67,20 @@ class EstimatorSettings:
     # |ω_rel| · cos^power(angle between ω_rel and the axis), iterated from the unweighted direction
     axis_refine_cos_power: float = 16.0  # half weight at 17° off the axis
     axis_refine_iterations: int = 8
+    # joint-centre refinement after pass 1 (refine_centers): prior sd around the first identification,
+    # against the world-frame residual sd of the joint-centre acceleration equality
+    refine_centers: bool = True
+    center_prior_sd: float = 0.1  # m
+    center_residual_sd: float = 0.3  # m/s²
     # Uncertainty model, per angle (flexion, varus, internal rotation), docs/method.md §3.8:
     # sd = (1 + misfit/misfit_reference)^misfit_exponent · hypot(smoother·sd_smoothed, axis·chord),
     # chord = 2·sin(|flexion − flexion_standing|/2)
     # fitted by maximum likelihood, then scaled to 95 % pooled ±2·sd coverage, on simulated recordings whose
     # seeds differ from bench/accuracy.py's: ``python bench/calibrate_uncertainty.py`` prints these values.
-    uncertainty_smoother: tuple[float, float, float] = (0.158, 0.259, 0.223)  # scale of the smoothed sd
-    uncertainty_axis: tuple[float, float, float] = (0.080 * DEG, 0.101 * DEG, 0.097 * DEG)  # rad per unit chord
+    uncertainty_smoother: tuple[float, float, float] = (0.108, 0.276, 0.226)  # scale of the smoothed sd
+    uncertainty_axis: tuple[float, float, float] = (0.069 * DEG, 0.109 * DEG, 0.123 * DEG)  # rad per unit chord
     misfit_reference: float = 0.1  # pass-2 joint-centre misfit, in units of its assumed noise
-    misfit_exponent: tuple[float, float, float] = (1.116, 0.488, 0.514)
+    misfit_exponent: tuple[float, float, float] = (1.494, 0.616, 0.670)
     # process noise
     gyro_noise_min: float = 0.005 * DEG  # rad/s/√Hz floor for the measured white noise
     gyro_noise_default: float = 0.03 * DEG
@@ -249,8 +255,6 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     report("joint axis", 0.25)
 
     # 3. smoother inputs
-    a_ja = joint_center_acceleration(acc_a, gyr_a, dgyr_a, joint.center_thigh)
-    a_jb = joint_center_acceleration(acc_b, gyr_b, dgyr_b, joint.center_shank)
     noise_a, noise_b, b0_a, b0_b, sigma_b0 = _process_noise(recording, gyr_a, gyr_b, standing, rate, s)
     grav_a, grav_b = _unit(acc_a), _unit(acc_b)
     head = slice(0, max(2, min(n, int(0.2 * rate))))
@@ -258,14 +262,16 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         np.full(2, s.initial_tilt**2), [s.initial_heading**2],
         np.full(2, s.initial_tilt**2), [s.initial_heading**2],
         np.full(6, sigma_b0**2)]))
-    jca_a, jca_b = _unit(a_ja), _unit(a_jb)
 
-    def run_smoother(node_rate_hz: float, axis_a, axis_b, sigma_axis, full_rate: bool = True):
-        """One smoother pass on nodes every ``step`` samples; returns (result, nodes, misfit), the result
-        at every sample if ``full_rate`` else at the nodes."""
+    def run_smoother(node_rate_hz: float, joint_model: JointModel, sigma_axis, full_rate: bool = True):
+        """One smoother pass on nodes every ``step`` samples with that joint's axes and centres; returns
+        (result, nodes, misfit), the result at every sample if ``full_rate`` else at the nodes."""
+        axis_a, axis_b = joint_model.axis_thigh, joint_model.axis_shank
         # floor, not round: node rate never below the setting (100 Hz / 40 Hz → step 2, not 3)
         step = max(1, int(np.floor(rate / node_rate_hz + 1e-6)))
         nodes, inc_a = preintegrate(gyr_a, dt, step)
+        a_ja = joint_center_acceleration(acc_a[nodes], gyr_a[nodes], dgyr_a[nodes], joint_model.center_thigh)
+        a_jb = joint_center_acceleration(acc_b[nodes], gyr_b[nodes], dgyr_b[nodes], joint_model.center_shank)
         _, inc_b = preintegrate(gyr_b, dt, step)
         node_rate = rate / step
         # the initial relative heading comes from the axes (straight knee: both axes one line in the world)
@@ -273,11 +279,11 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
                                            axis_a, axis_b)
         inputs = SmootherInputs(
             dt=step * dt, increment_thigh=inc_a, increment_shank=inc_b, grav_thigh=grav_a[nodes],
-            grav_shank=grav_b[nodes], jca_thigh=jca_a[nodes], jca_shank=jca_b[nodes], axis_thigh=axis_a,
+            grav_shank=grav_b[nodes], jca_thigh=_unit(a_ja), jca_shank=_unit(a_jb), axis_thigh=axis_a,
             axis_shank=axis_b,
             sigma_grav_thigh=_gravity_sigma(acc_a[nodes], gyr_a[nodes], node_rate, s),
             sigma_grav_shank=_gravity_sigma(acc_b[nodes], gyr_b[nodes], node_rate, s),
-            sigma_jca=_jca_sigma(a_ja[nodes], a_jb[nodes], gyr_a[nodes], dgyr_a[nodes], gyr_b[nodes],
+            sigma_jca=_jca_sigma(a_ja, a_jb, gyr_a[nodes], dgyr_a[nodes], gyr_b[nodes],
                                  dgyr_b[nodes], node_rate, s),
             sigma_axis=np.broadcast_to(sigma_axis, (n,))[nodes].copy(),
             angle_noise_thigh=_interval_rms(noise_a, nodes), angle_noise_shank=_interval_rms(noise_b, nodes),
@@ -293,14 +299,16 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     # 4. pass 1 (no axis constraint), refined axes, sign of the axis, segment frames
     def solve(start_joint: JointModel):
         """Pass 1 on its nodes (no axis constraint) → refined axes, axis sign, segment frames → pass 2."""
-        result1, nodes1, _ = run_smoother(s.node_rate_pass1_hz, start_joint.axis_thigh, start_joint.axis_shank,
-                                       np.inf, full_rate=False)
+        result1, nodes1, _ = run_smoother(s.node_rate_pass1_hz, start_joint, np.inf, full_rate=False)
         refined = refine_axes(start_joint, result1, gyr_a[nodes1], gyr_b[nodes1], s)
+        if s.refine_centers:
+            refined = refine_centers(refined, result1, acc_a[nodes1], gyr_a[nodes1], dgyr_a[nodes1],
+                                     acc_b[nodes1], gyr_b[nodes1], dgyr_b[nodes1], s)
         final_joint, seg_a, seg_b, flexion1, vertical = _resolve_sign_and_frames(result1, refined, grav_a, grav_b,
                                                                                  st, side)
         report("smoother pass 1", 0.55)
         sigma_axis = s.axis_base + s.axis_slope * np.abs(np.interp(np.arange(n), nodes1, flexion1))
-        result2, _, misfit2 = run_smoother(s.node_rate_hz, final_joint.axis_thigh, final_joint.axis_shank, sigma_axis)
+        result2, _, misfit2 = run_smoother(s.node_rate_hz, final_joint, sigma_axis)
         report("smoother pass 2", 0.9)
         return result2, final_joint, seg_a, seg_b, vertical, misfit2
 
@@ -420,6 +428,38 @@ def refine_axes(joint: JointModel, result: SmootherResult, gyr_a: np.ndarray, gy
     return replace(joint, axis_thigh=axes[0], axis_shank=axes[1])
 
 
+def refine_centers(joint: JointModel, result: SmootherResult, acc_a: np.ndarray, gyr_a: np.ndarray,
+                   dgyr_a: np.ndarray, acc_b: np.ndarray, gyr_b: np.ndarray, dgyr_b: np.ndarray,
+                   settings: EstimatorSettings | None = None) -> JointModel:
+    """Re-estimate both joint centres from the joint-centre acceleration equality in the world frame.
+
+    The first identification (Seel's cost) can only use the *magnitudes* of the two joint-centre
+    accelerations, ``‖a_jA‖ = ‖a_jB‖``: one equation per sample, blind along the axis, so it fixes the
+    centre there by a gauge (the point between the sensors, while the knee centre is a few cm medial of
+    laterally strapped sensors).  With pass 1's orientations the full vector equality
+    ``R_A (a_A + K_A p_A) = R_B (a_B + K_B p_B)`` (K from :func:`lever_matrices`) holds, three equations
+    per sample and linear in (p_A, p_B).  Secondary knee rotations make the position along the axis
+    observable too, and it matters: a centre 2–4 cm off along the axis put a 0.1–0.25° flexion offset
+    into every simulated walk.  Solved as linear least squares with a Gaussian prior around the first
+    identification (sd ``center_prior_sd`` per coordinate against residuals of ``center_residual_sd``,
+    pass-1 orientation error × g plus accelerometer errors); the prior decides where the data cannot,
+    e.g. a still thigh's centre.  Inputs at the smoother's nodes: specific force (n, 3) m/s², angular
+    rate (n, 3) rad/s, angular acceleration (n, 3) rad/s².
+    """
+    s = settings or EstimatorSettings()
+    r_a = qt.to_matrix(result.q_world_thigh)
+    r_b = qt.to_matrix(result.q_world_shank)
+    k_a = np.einsum("nij,njk->nik", r_a, lever_matrices(gyr_a, dgyr_a))
+    k_b = np.einsum("nij,njk->nik", r_b, lever_matrices(gyr_b, dgyr_b))
+    design = np.concatenate([k_a, -k_b], axis=2).reshape(-1, 6)
+    observed = (np.einsum("nij,nj->ni", r_b, acc_b) - np.einsum("nij,nj->ni", r_a, acc_a)).reshape(-1)
+    prior = np.concatenate([joint.center_thigh, joint.center_shank])
+    w = s.center_residual_sd / s.center_prior_sd
+    solution = np.linalg.lstsq(np.vstack([design, w * np.eye(6)]), np.concatenate([observed, w * prior]),
+                               rcond=None)[0]
+    return replace(joint, center_thigh=solution[:3], center_shank=solution[3:])
+
+
 def robust_principal_direction(rates: np.ndarray, cos_power: float, iterations: int,
                                sign_like: np.ndarray | None = None) -> np.ndarray:
     """Unit axis (3,) along which the angular rates (n, 3) mostly point (sign of ``sign_like``).
@@ -513,7 +553,7 @@ def angle_uncertainty(smoothed_sd: np.ndarray, flexion_from_standing: np.ndarray
 
     Why not the smoothed sd alone: the smoother's noise model is deliberately conservative (pseudo-
     measurement noise inflated for time correlation, scale error as process noise), so it gives the band's
-    shape over time but several times its width (the fit scales it by 0.16–0.26 before the misfit
+    shape over time but several times its width (the fit scales it by 0.11–0.28 before the misfit
     factor); and the largest error it cannot see is the axis calibration: a flexion axis misplaced by a
     small angle ε in either segment shows up, after a flexion f, as a relative rotation error of
     magnitude ε·2·sin(f/2) (the chord), zero in the standing pose that defines the frames.  The

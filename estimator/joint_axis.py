@@ -19,7 +19,9 @@ alternation converges to, only faster.  Two deliberate changes, both mathematica
   Note 2 weighting — without an extra factor;
 * the joint centre is only defined up to a shift along the axis (every axis point obeys the hinge
   equations); like Seel we fix it at the axis point closest to both sensors, via a small regularising
-  residual during the solve and an exact projection afterwards.
+  residual during the solve and an exact projection afterwards.  (After smoother pass 1,
+  ``estimator.analysis.refine_centers`` re-estimates both centres from the full world-frame vector
+  equality, which does see the along-axis position once the knee has secondary rotations.)
 
 When one segment is (nearly) still its axis is only determined up to a rotation about gravity; any
 member of that family gives the same knee angles (it rotates both segment frames about the vertical), so
@@ -129,7 +131,7 @@ def _principal_axis(gyr: np.ndarray) -> np.ndarray:
     return v[:, -1]
 
 
-def _lever_matrices(gyr: np.ndarray, dgyr: np.ndarray) -> np.ndarray:
+def lever_matrices(gyr: np.ndarray, dgyr: np.ndarray) -> np.ndarray:
     """(N, 3, 3) K with ``ω × (ω × p) + ω̇ × p = K p``: ω ωᵀ − |ω|² I + [ω̇]×.
 
     Precomputed once per fit, so that each residual evaluation is one matrix-vector product per sample
@@ -146,7 +148,7 @@ def _lever_matrices(gyr: np.ndarray, dgyr: np.ndarray) -> np.ndarray:
 
 
 def _residuals(params, j_a0, e1a, e2a, j_b0, e1b, e2b, ga, gb, aa, ab, ka, kb, gyro_scale, gauge_weight):
-    """ga, gb (m, 3) rad/s; aa, ab (m, 3) m/s²; ka, kb (m, 3, 3) from :func:`_lever_matrices`."""
+    """ga, gb (m, 3) rad/s; aa, ab (m, 3) m/s²; ka, kb (m, 3, 3) from :func:`lever_matrices`."""
     ja = _axis_from(j_a0, e1a, e2a, params[0], params[1])
     jb = _axis_from(j_b0, e1b, e2b, params[2], params[3])
     pa = params[4:7]
@@ -234,7 +236,7 @@ def identify_joint(thigh_acc: np.ndarray, thigh_gyr: np.ndarray, thigh_dgyr: np.
     idx = select_samples(thigh_gyr, shank_gyr, max_samples)
     ga, gb = thigh_gyr[idx], shank_gyr[idx]
     aa, ab = thigh_acc[idx], shank_acc[idx]
-    ka, kb = _lever_matrices(ga, thigh_dgyr[idx]), _lever_matrices(gb, shank_dgyr[idx])
+    ka, kb = lever_matrices(ga, thigh_dgyr[idx]), lever_matrices(gb, shank_dgyr[idx])
     exc_a = float(np.sqrt(np.mean(np.sum(ga**2, axis=1))))
     exc_b = float(np.sqrt(np.mean(np.sum(gb**2, axis=1))))
     gyro_scale = 2.0 * max(exc_a, exc_b, 1e-3)

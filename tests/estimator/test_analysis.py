@@ -236,3 +236,21 @@ def test_robust_axis_is_closer_to_the_anatomical_axis_on_noise_free_knees():
             robust.append(_angle_deg(robust_principal_direction(rel_shank, 16.0, 8), tr.joint_axis_shank_sensor))
     assert np.mean(robust) < 0.8 * np.mean(plain), (plain, robust)
     assert np.mean(robust) < 0.5, robust
+
+
+def test_refined_joint_centres_are_the_knee_centre_also_along_the_axis():
+    """Seel's magnitude cost cannot place the centre along the axis; the world-frame vector equality after
+    pass 1 can (secondary rotations make it observable): on walks, both centres within 5 mm of the
+    simulated knee centre, where the first identification alone is 2–3 cm off on the thigh."""
+    from estimator.analysis import EstimatorSettings
+
+    refined_mm, first_mm = [], []
+    for seed in (2, 3):
+        sim = simulate("gait", seed=seed, duration_s=30.0)
+        tr = sim.truth
+        for settings, out in ((EstimatorSettings(), refined_mm), (EstimatorSettings(refine_centers=False), first_mm)):
+            q = analyze(sim.recording, "right", settings=settings).quality
+            out.append([1000 * np.linalg.norm(np.array(q.joint_center_thigh_m) - tr.joint_center_thigh_sensor),
+                        1000 * np.linalg.norm(np.array(q.joint_center_shank_m) - tr.joint_center_shank_sensor)])
+    assert np.max(refined_mm) < 5.0, refined_mm
+    assert np.min(np.array(first_mm)[:, 0]) > 15.0, first_mm  # what the refinement repairs

@@ -208,8 +208,8 @@ def test_identification_jacobian_equals_finite_differences():
     ga, gb = (lowpass(g, rate, 0.3 * rate) for g in (rec.thigh_gyr, rec.shank_gyr))
     aa, ab = (lowpass(a, rate, 0.3 * rate) for a in (rec.thigh_acc, rec.shank_acc))
     idx = ja.select_samples(ga, gb)[:300]
-    ka = ja._lever_matrices(ga[idx], angular_acceleration(ga, rate)[idx])
-    kb = ja._lever_matrices(gb[idx], angular_acceleration(gb, rate)[idx])
+    ka = ja.lever_matrices(ga[idx], angular_acceleration(ga, rate)[idx])
+    kb = ja.lever_matrices(gb[idx], angular_acceleration(gb, rate)[idx])
     j_a0 = np.array([0.1, 0.2, 0.97]) / np.linalg.norm([0.1, 0.2, 0.97])
     j_b0 = np.array([0.0, -0.3, 0.95]) / np.linalg.norm([0.0, -0.3, 0.95])
     args = (j_a0, *ja._tangent_basis(j_a0), j_b0, *ja._tangent_basis(j_b0), ga[idx], gb[idx], aa[idx], ab[idx],
