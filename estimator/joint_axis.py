@@ -318,7 +318,8 @@ def relative_sign_errors(joint: JointModel, thigh_acc, thigh_gyr, thigh_dgyr, sh
     motion is planar about a horizontal axis (j·a_j ≈ 0 in both frames).  So for each sign we start from
     the standing pose (axes and gravity aligned), integrate the relative orientation with the gyros over
     the first ``window_s`` of motion and measure how well it maps the shank's joint-centre acceleration onto
-    the thigh's.  The wrong sign makes the integrated knee turn the wrong way, which the accelerations
+    the thigh's (and backwards over the ``window_s`` before the standing, when there is motion before it).
+    The wrong sign makes the integrated knee turn the wrong way, which the accelerations
     contradict within the first movement — but only through accelerations other than gravity: for
     slow, quasi-static motion (a squat) gravity is the same vector in the initial frame whatever the
     sign, so the two misfits come out alike and the caller needs another cue (see analysis).
@@ -331,23 +332,37 @@ def relative_sign_errors(joint: JointModel, thigh_acc, thigh_gyr, thigh_dgyr, sh
     bias_b = shank_gyr[standing].mean(axis=0)
     up_a = thigh_acc[standing].mean(axis=0)
     up_b = shank_acc[standing].mean(axis=0)
-    start = int(st[-1]) if st.size else 0
-    stop = min(n, start + int(window_s * rate_hz))
-    a_ja = joint_center_acceleration(thigh_acc, thigh_gyr, thigh_dgyr, joint.center_thigh)[start:stop]
-    a_jb = joint_center_acceleration(shank_acc, shank_gyr, shank_dgyr, joint.center_shank)[start:stop]
+    a_ja = joint_center_acceleration(thigh_acc, thigh_gyr, thigh_dgyr, joint.center_thigh)
+    a_jb = joint_center_acceleration(shank_acc, shank_gyr, shank_dgyr, joint.center_shank)
     dt = 1.0 / rate_hz
-    # relative orientation kinematics: q̇_AB = ½(q_AB ⊗ ω_B − ω_A ⊗ q_AB)
-    step_a = qt.from_rotvec(-(0.5 * (thigh_gyr[start:stop - 1] + thigh_gyr[start + 1:stop]) - bias_a) * dt)
-    step_b = qt.from_rotvec((0.5 * (shank_gyr[start:stop - 1] + shank_gyr[start + 1:stop]) - bias_b) * dt)
-    errors = []
-    for sign in (1.0, -1.0):
-        q = _standing_relative(up_a, joint.axis_thigh, up_b, sign * joint.axis_shank)
-        qs = _integrate_relative(q, step_a, step_b)
-        mapped = qt.rotate(qs, a_jb)
-        cosang = np.sum(mapped * a_ja, axis=1) / np.maximum(
-            np.linalg.norm(mapped, axis=1) * np.linalg.norm(a_ja, axis=1), 1e-9)
-        errors.append(float(np.mean(np.arccos(np.clip(cosang, -1.0, 1.0)))))
-    return errors[0], errors[1]
+    window = int(window_s * rate_hz)
+    first, last = (int(st[0]), int(st[-1])) if st.size else (0, 0)
+    # the motion after the standing window, integrated forwards from it, and the motion before it,
+    # integrated backwards (a recording whose only quiet standing is at its end); both when both exist
+    spans = [(last, min(n, last + window), 1), (first, max(-1, first - window), -1)]
+    total = [0.0, 0.0]
+    count = 0
+    for begin, end, direction in spans:
+        idx = np.arange(begin, end, direction)
+        if idx.size < 2:
+            continue
+        w_a = 0.5 * (thigh_gyr[idx[:-1]] + thigh_gyr[idx[1:]]) - bias_a
+        w_b = 0.5 * (shank_gyr[idx[:-1]] + shank_gyr[idx[1:]]) - bias_b
+        # relative orientation kinematics q̇_AB = ½(q_AB ⊗ ω_B − ω_A ⊗ q_AB); backwards in time the rates
+        # change sign
+        step_a = qt.from_rotvec(-direction * w_a * dt)
+        step_b = qt.from_rotvec(direction * w_b * dt)
+        for k, sign in enumerate((1.0, -1.0)):
+            q = _standing_relative(up_a, joint.axis_thigh, up_b, sign * joint.axis_shank)
+            qs = _integrate_relative(q, step_a, step_b)
+            mapped = qt.rotate(qs, a_jb[idx])
+            cosang = np.sum(mapped * a_ja[idx], axis=1) / np.maximum(
+                np.linalg.norm(mapped, axis=1) * np.linalg.norm(a_ja[idx], axis=1), 1e-9)
+            total[k] += float(np.sum(np.arccos(np.clip(cosang, -1.0, 1.0))))
+        count += idx.size
+    if count == 0:
+        return 0.0, 0.0
+    return total[0] / count, total[1] / count
 
 
 def resolve_relative_sign(joint: JointModel, thigh_acc, thigh_gyr, thigh_dgyr, shank_acc, shank_gyr, shank_dgyr,

@@ -322,9 +322,9 @@ def _nb_predict_cov_from_fp(m, ra, rb, dt, noise_a, noise_b, bias_walk):
         for j in range(3):
             acc_a = 0.0
             acc_b = 0.0
-            for l in range(3):
-                acc_a += m[i, 6 + l] * ra[j, l]
-                acc_b += m[i, 9 + l] * rb[j, l]
+            for inner in range(3):
+                acc_a += m[i, 6 + inner] * ra[j, inner]
+                acc_b += m[i, 9 + inner] * rb[j, inner]
             out[i, j] = m[i, j] - dt * acc_a
             out[i, 3 + j] = m[i, 3 + j] - dt * acc_b
     for i in range(3):
@@ -379,9 +379,9 @@ def _nb_f_times(p, ra, rb, dt):
         for j in range(N_STATE):
             acc_a = 0.0
             acc_b = 0.0
-            for l in range(3):
-                acc_a += ra[i, l] * p[6 + l, j]
-                acc_b += rb[i, l] * p[9 + l, j]
+            for inner in range(3):
+                acc_a += ra[i, inner] * p[6 + inner, j]
+                acc_b += rb[i, inner] * p[9 + inner, j]
             m[i, j] = p[i, j] - dt * acc_a
             m[3 + i, j] = p[3 + i, j] - dt * acc_b
     return m
@@ -396,8 +396,8 @@ def _nb_cholesky_solve(a, b):
     for i in range(n):
         for j in range(i + 1):
             acc = a[i, j]
-            for l in range(j):
-                acc -= low[i, l] * low[j, l]
+            for inner in range(j):
+                acc -= low[i, inner] * low[j, inner]
             if i == j:
                 low[i, i] = np.sqrt(acc)
             else:
@@ -406,13 +406,13 @@ def _nb_cholesky_solve(a, b):
     for c in range(m):
         for i in range(n):
             acc = x[i, c]
-            for l in range(i):
-                acc -= low[i, l] * x[l, c]
+            for inner in range(i):
+                acc -= low[i, inner] * x[inner, c]
             x[i, c] = acc / low[i, i]
         for i in range(n - 1, -1, -1):
             acc = x[i, c]
-            for l in range(i + 1, n):
-                acc -= low[l, i] * x[l, c]
+            for inner in range(i + 1, n):
+                acc -= low[inner, i] * x[inner, c]
             x[i, c] = acc / low[i, i]
     return x
 
@@ -427,15 +427,15 @@ def _nb_update(p, h, y, sigma, state):
     for i in range(N_STATE):
         for r in range(3):
             acc = 0.0
-            for l in range(6):
-                acc += p[i, l] * h[r, l]
+            for inner in range(6):
+                acc += p[i, inner] * h[r, inner]
             ph_t[i, r] = acc
     s = np.zeros((3, 3))
     for r in range(3):
         for c in range(3):
             acc = 0.0
-            for l in range(6):
-                acc += h[r, l] * ph_t[l, c]
+            for inner in range(6):
+                acc += h[r, inner] * ph_t[inner, c]
             s[r, c] = acc
         s[r, r] += sigma * sigma
     s_inv = _nb_inv3(s)
@@ -557,15 +557,15 @@ def _nb_smooth(dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s
         for i in range(N_STATE):
             for j in range(N_STATE):
                 acc = 0.0
-                for l in range(N_STATE):
-                    acc += c[i, l] * d[l, j]
+                for inner in range(N_STATE):
+                    acc += c[i, inner] * d[inner, j]
                 cd[i, j] = acc
         ps = pf[k].copy()
         for i in range(N_STATE):
             for j in range(i, N_STATE):
                 acc = 0.0
-                for l in range(N_STATE):
-                    acc += cd[i, l] * c[j, l]
+                for inner in range(N_STATE):
+                    acc += cd[i, inner] * c[j, inner]
                 ps[i, j] += acc
                 if j != i:
                     ps[j, i] = ps[i, j]

@@ -115,14 +115,11 @@ def test_resolve_relative_sign_fixes_either_starting_sign(name, runs):
         assert _sign(out.axis_thigh, tr.joint_axis_thigh_sensor) == _sign(out.axis_shank, tr.joint_axis_shank_sensor)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "estimator limitation: resolve_relative_sign integrates the window_s *after* the standing window; "
-    "find_standing_window accepts a quiet stretch anywhere in the first 20 s, so when the only standing is "
-    "at the end of a recording there is no motion to compare and the wrong relative sign is returned "
-    "from either start (lunge and gait, seed 0).  analyze currently survives it only because "
-    "refine_axes re-derives the relative sign from the smoothed orientations."))
 @pytest.mark.parametrize("name", ["lunge", "gait"])
 def test_resolve_relative_sign_with_standing_at_the_end(name, runs):
+    """find_standing_window accepts a quiet stretch anywhere in the first 20 s, so the only standing can be
+    at the end of a (short) recording: the sign check then integrates backwards over the motion before
+    it (it used to look only after the standing, found no motion and returned the wrong sign)."""
     sim, _, seen = runs(name)
     tr = sim.truth
     args = seen["resolved_args"]
