@@ -24,7 +24,7 @@ from estimator import quaternion as qt
 from estimator.alignment import PhotoAlignment, segment_frames
 from estimator.angles import knee_angles, knee_angles_jacobian
 from estimator.calibration import segment_frame_with_fallback
-from estimator.conditioning import angular_acceleration, find_standing_window, lowpass
+from estimator.conditioning import angular_acceleration, find_standing_window, lowpass, vibration
 from estimator.joint_axis import (JointModel, identify_joint, joint_center_acceleration, lever_matrices,
                                   relative_sign_errors)
 from estimator.recording import GRAVITY, Recording, check_plausible
@@ -42,6 +42,12 @@ class EstimatorSettings:
     """
 
     cutoff_fraction: float = 0.3  # low-pass cutoff as a fraction of the sampling rate (paper)
+    # sensor vibration (estimator.conditioning.vibration): above both thresholds on either sensor, all
+    # signals are low-passed at vibration_cutoff_hz instead
+    vibration_above_hz: float = 5.0
+    vibration_share: float = 0.25
+    vibration_rms: float = 1.0  # rad/s
+    vibration_cutoff_hz: float = 4.0
     # (i) gravity: σ = base + k_dev·|‖f‖−g|/g + k_rate·‖ω‖ ; skipped above gravity_max
     gravity_base: float = 0.01
     gravity_k_dev: float = 2.0
@@ -229,6 +235,20 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
 
     # 1. conditioning
     cutoff = s.cutoff_fraction * rate
+    # a sensor rattling on a loose strap (most of its rotation above what a segment does) would be taken
+    # for the knee's motion: its axis becomes the "flexion axis".  Then every signal is band-limited to
+    # what a knee does, and the user is told.
+    vibrating = []
+    for segment, gyr in (("thigh", recording.thigh_gyr), ("shank", recording.shank_gyr)):
+        share, rms, peak_hz = vibration(gyr, rate, s.vibration_above_hz)
+        if share > s.vibration_share and rms > s.vibration_rms:
+            vibrating.append(f"the {segment} sensor ({100 * share:.0f} % of its rotation above "
+                             f"{s.vibration_above_hz:g} Hz, strongest at {peak_hz:.1f} Hz)")
+    if vibrating:
+        cutoff = min(cutoff, s.vibration_cutoff_hz)
+        verb = "vibrates on its segment" if len(vibrating) == 1 else "vibrate on their segments"
+        warnings.append(f"{' and '.join(vibrating)} {verb}: strap it tighter.  All signals were low-passed at "
+                        f"{cutoff:g} Hz, so knee motion faster than that is smoothed out")
     acc_a = lowpass(recording.thigh_acc, rate, cutoff)
     acc_b = lowpass(recording.shank_acc, rate, cutoff)
     gyr_a = lowpass(recording.thigh_gyr, rate, cutoff)
@@ -345,13 +365,14 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     flex, var, rot = knee_angles(q_ts, side)
     # the axis term grows with the flexion away from the standing pose that defined the frames
     uncertainty_settings = s
-    if vertical_axis or not standing.found_standing:
+    if vertical_axis or not standing.found_standing or vibrating:
         # outside what the model was calibrated on (standing knees with a horizontal axis): keep the
         # filter's own, conservative sd unscaled.  On the encoder rig (bench/real.py, no standing, one trial
         # with a vertical axis) the scaled band covered only 17–82 % of the samples on two of four trials.
         uncertainty_settings = replace(s, uncertainty_smoother=(1.0, 1.0, 1.0))
         warnings.append("the uncertainty band is the filter's own, wider one: its calibration assumes a "
-                        "recording that starts with quiet standing on a knee with a horizontal axis")
+                        "recording that starts with quiet standing on a knee with a horizontal axis, "
+                        "with sensors that do not vibrate")
     sd = angle_uncertainty(_angle_sd(q_ts, pass2, seg_b, side), flex - np.mean(flex[st]), misfit,
                            uncertainty_settings)
     if calibration == "photo":

@@ -51,6 +51,32 @@ def angular_acceleration(gyr: np.ndarray, rate_hz: float) -> np.ndarray:
     return out
 
 
+def vibration(gyr: np.ndarray, rate_hz: float, above_hz: float = 5.0) -> tuple[float, float, float]:
+    """How much a sensor rotates faster than a segment can: ``(share, rms, peak_hz)`` of its angular rate
+    ``gyr`` (N, 3) rad/s above ``above_hz``.
+
+    share = fraction of the (mean-removed) rate power above ``above_hz``; rms = that band's RMS rate,
+    rad/s; peak_hz = the band's strongest frequency.  Knee motion, walking included, has almost all its
+    power below 5 Hz (simulated gait ≤ 2 %, real DOT/MTw walks 2–9 %); a sensor rattling on a loose strap
+    puts most of it above (the qmt full-body example: 74 % at 9–10 Hz, 3.6 rad/s RMS).  A still segment's
+    share is high too (white noise), which is why the caller also looks at the RMS.
+    """
+    w = np.asarray(gyr, dtype=float)
+    w = w - w.mean(axis=0)
+    n = w.shape[0]
+    if n < 8:
+        return 0.0, 0.0, 0.0
+    power = np.sum(np.abs(np.fft.rfft(w, axis=0)) ** 2, axis=1)
+    freq = np.fft.rfftfreq(n, 1.0 / rate_hz)
+    high = freq > above_hz
+    total = float(power[1:].sum())
+    if total <= 0.0 or not high.any():
+        return 0.0, 0.0, 0.0
+    # Parseval: mean square of the band = 2·Σ|X_k|² / N² over the one-sided spectrum
+    rms = float(np.sqrt(2.0 * power[high].sum() / n**2))
+    return float(power[high].sum() / total), rms, float(freq[high][np.argmax(power[high])])
+
+
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     """Centered moving average along axis 0 with a window of ``window`` samples (edges shrink)."""
     x = np.asarray(x, dtype=float)

@@ -254,3 +254,35 @@ def test_refined_joint_centres_are_the_knee_centre_also_along_the_axis():
                         1000 * np.linalg.norm(np.array(q.joint_center_shank_m) - tr.joint_center_shank_sensor)])
     assert np.max(refined_mm) < 5.0, refined_mm
     assert np.min(np.array(first_mm)[:, 0]) > 15.0, first_mm  # what the refinement repairs
+
+
+def _rattle(recording, truth, segment: str, amplitude_deg: float, frequency_hz: float):
+    """The recording with that segment's sensor rattling about the segment's long axis (a loose strap):
+    the sensor turns by θ(t) = A·sin(2πft) about its own axis u, so its gravity/specific force turns with
+    it and its gyro gains θ̇·u (u is fixed by that rotation)."""
+    from estimator import quaternion as qt
+
+    t = recording.time_s
+    u = qt.rotate(qt.conjugate(getattr(truth, f"q_{segment}_sensor_nominal")), np.array([0.0, 1.0, 0.0]))
+    amplitude = np.radians(amplitude_deg)
+    theta = amplitude * np.sin(2 * np.pi * frequency_hz * t)
+    theta_rate = amplitude * 2 * np.pi * frequency_hz * np.cos(2 * np.pi * frequency_hz * t)
+    q_rattle = qt.from_rotvec(theta[:, None] * u)
+    return dataclasses.replace(recording, **{
+        f"{segment}_acc": qt.rotate(qt.conjugate(q_rattle), getattr(recording, f"{segment}_acc")),
+        f"{segment}_gyr": qt.rotate(qt.conjugate(q_rattle), getattr(recording, f"{segment}_gyr"))
+        + theta_rate[:, None] * u})
+
+
+def test_a_rattling_sensor_is_detected_and_does_not_become_the_knee_axis():
+    """A ±5° 9.6 Hz rattle of the thigh sensor about the thigh's long axis made that axis the "flexion
+    axis" (38° flexion RMSE); now it is recognised, the signals are band-limited and the user is told."""
+    sim = simulate("gait", seed=3, duration_s=30.0)
+    clean = analyze(sim.recording, side="right")
+    assert not any("vibrat" in w for w in clean.quality.warnings), clean.quality.warnings
+    kin = analyze(_rattle(sim.recording, sim.truth, "thigh", 5.0, 9.6), side="right")
+    assert any("thigh sensor" in w and "vibrates" in w and "9.6 Hz" in w for w in kin.quality.warnings), \
+        kin.quality.warnings
+    assert any("filter's own, wider one" in w for w in kin.quality.warnings)
+    err = rms(angles(kin) - truth_angles(sim.truth))
+    assert err[0] < 2.0 and err[1] < 1.5 and err[2] < 2.0, err
