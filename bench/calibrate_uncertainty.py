@@ -116,6 +116,9 @@ def main(argv=None) -> int:
     print(f"    uncertainty_axis = ({', '.join(f'{f[1]:.3f} * DEG' for f in fitted)})")
     print(f"    misfit_reference = {reference}")
     print(f"    misfit_exponent = ({', '.join(f'{f[2]:.3f}' for f in fitted)})")
+    # the largest misfit the fit saw: beyond it the power law is an extrapolation, so analyze caps it there
+    largest = max(rec["misfit"] for rec in recs)
+    print(f"    misfit_max = {np.ceil(largest * 10) / 10:.1f}  # largest training misfit {largest:.3f}")
     return 0
 
 

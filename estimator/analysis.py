@@ -87,6 +87,9 @@ class EstimatorSettings:
     uncertainty_axis: tuple[float, float, float] = (0.069 * DEG, 0.109 * DEG, 0.123 * DEG)  # rad per unit chord
     misfit_reference: float = 0.1  # pass-2 joint-centre misfit, in units of its assumed noise
     misfit_exponent: tuple[float, float, float] = (1.494, 0.616, 0.670)
+    # the largest misfit of the fit's training recordings: beyond it the power law would be extrapolated
+    # (a misfit of 6 made the flexion band ±400°), so the factor stops growing there and a warning says why
+    misfit_max: float = 1.8
     # process noise
     gyro_noise_min: float = 0.005 * DEG  # rad/s/√Hz floor for the measured white noise
     gyro_noise_default: float = 0.03 * DEG
@@ -373,6 +376,10 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         warnings.append("the uncertainty band is the filter's own, wider one: its calibration assumes a "
                         "recording that starts with quiet standing on a knee with a horizontal axis, "
                         "with sensors that do not vibrate")
+    if misfit > s.misfit_max:
+        warnings.append(f"the joint-centre accelerations of the two sensors disagree more than in any recording "
+                        f"the uncertainty band was calibrated on (misfit {misfit:.1f}, calibrated up to "
+                        f"{s.misfit_max:g}): the band may be too narrow")
     sd = angle_uncertainty(_angle_sd(q_ts, pass2, seg_b, side), flex - np.mean(flex[st]), misfit,
                            uncertainty_settings)
     if calibration == "photo":
@@ -582,7 +589,8 @@ def angle_uncertainty(smoothed_sd: np.ndarray, flexion_from_standing: np.ndarray
     tissue) and widens both terms; the factor is ≥ 1.
     """
     s = settings
-    factor = (1.0 + max(misfit, 0.0) / s.misfit_reference) ** np.asarray(s.misfit_exponent)
+    misfit = min(max(misfit, 0.0), s.misfit_max)
+    factor = (1.0 + misfit / s.misfit_reference) ** np.asarray(s.misfit_exponent)
     chord = 2.0 * np.abs(np.sin(0.5 * np.asarray(flexion_from_standing)))[:, None]
     return factor * np.hypot(np.asarray(s.uncertainty_smoother) * smoothed_sd,
                              np.asarray(s.uncertainty_axis) * chord)

@@ -1,8 +1,16 @@
-"""Xsens DOT CSV exports (the DOT app's "Sensor fusion Mode - Extended (Quaternion)" recordings).
+"""Xsens DOT CSV exports, in either of the two DOT app modes that genulab can use.
 
-A DOT file does not hold the raw accelerometer and gyroscope: it holds the orientation quaternion of its
-sensor-fusion filter and the *free acceleration* (gravity removed, in the earth frame).  genulab needs
-specific force and angular rate in the sensor frame, so they are reconstructed.
+* **"Inertial data Mode - Rate Quantities"** (the better one for genulab): the calibrated accelerometer
+  ``Acc_X/Y/Z`` (specific force, m/s², sensor frame) and gyroscope ``Gyr_X/Y/Z`` (**deg/s**, sensor frame;
+  converted to rad/s here), plus the magnetometer, which genulab does not use.  These are exactly the
+  inputs the estimator wants; holes ≤ 100 ms are filled linearly.
+* **"Sensor fusion Mode - Extended (Quaternion)"**: the file does not hold the raw accelerometer and
+  gyroscope but the orientation quaternion of the DOT's sensor-fusion filter and the *free acceleration*
+  (gravity removed, in the earth frame).  genulab needs specific force and angular rate in the sensor
+  frame, so they are reconstructed (below).
+
+The mode is recognised from the columns (``Quat_W`` … or ``Acc_X`` …), not from the ``Measurement Mode``
+line, whose wording changes between app versions.
 
 Conventions (Xsens DOT user manual §4.1–4.2, the same as for the MTw in the Xsens format reference §9.4):
 
@@ -44,8 +52,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from backend.formats.errors import FormatError
-from backend.formats.xsens_pair import (SensorTable, check_rate, choose_pair, decode_text, load_bytes,
-                                        pair_tables, short, unwrap_clock)
+from backend.formats.xsens_pair import (SensorTable, check_rate, choose_pair, decode_text, linear_fill, load_bytes,
+                                        pair_tables, short, split_acc_gyr, unwrap_clock)
 from estimator import quaternion as quat
 from estimator.recording import GRAVITY, Recording
 
@@ -58,6 +66,9 @@ WRAP = 1 << 32                 # DOT PacketCounter and SampleTimeFine are u32
 _MISSING = frozenset({"", "nan", "-nan", "+nan"})
 _RATE_RE = re.compile(r"\d+(?:\.\d*)?")
 UP = np.array([0.0, 0.0, 1.0])
+ACC = ("Acc_X", "Acc_Y", "Acc_Z")
+GYR = ("Gyr_X", "Gyr_Y", "Gyr_Z")
+DEG = math.pi / 180.0
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -157,8 +168,9 @@ def _ints(cells: list[str], lines: list[int], name: str, col: str) -> np.ndarray
 
 def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None,
                    rate_hz: float | None = None) -> SensorTable:
-    """Read one Xsens DOT CSV into a :class:`~backend.formats.xsens_pair.SensorTable` (values: quaternion
-    w,x,y,z and free acceleration, NaN = missing; clock: SampleTimeFine µs; id: the DeviceTag).
+    """Read one Xsens DOT CSV into a :class:`~backend.formats.xsens_pair.SensorTable` (values: specific force
+    and angular rate in rad/s for a rate-quantities file, quaternion w,x,y,z and free acceleration for a
+    sensor-fusion file; NaN = missing; clock: SampleTimeFine µs; id: the DeviceTag).
 
     The rate is the median SampleTimeFine step per packet (the device clock; ``OutputRate`` must agree
     within 1 %).  ``rate_hz``, if given, must agree too.
@@ -192,14 +204,18 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
     while names and not names[-1]:
         names.pop()
     where = {nm: i for i, nm in reversed(list(enumerate(names)))}
-    need = ("PacketCounter", "SampleTimeFine") + QUAT + FREE_ACC
+    # the sensor-fusion mode if the file has a quaternion column, else rate quantities (raw inertial data)
+    rate_quantities = not any(c in where for c in QUAT)
+    signal_cols = ACC + GYR if rate_quantities else QUAT + FREE_ACC
+    need = ("PacketCounter", "SampleTimeFine") + signal_cols
     missing = [c for c in need if c not in where]
     if missing:
         mode = header.get("Measurement Mode")
         raise FormatError(f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}"
                           + (f" (measurement mode {mode!r})" if mode else "")
-                          + "; genulab reads DOT recordings made in 'Sensor fusion Mode - Extended "
-                            "(Quaternion)': PacketCounter, SampleTimeFine, Quat_W..Z, FreeAcc_X..Z",
+                          + "; genulab reads DOT recordings made in 'Inertial data Mode - Rate Quantities' "
+                            "(PacketCounter, SampleTimeFine, Acc_X..Z, Gyr_X..Z) or in 'Sensor fusion Mode - "
+                            "Extended (Quaternion)' (PacketCounter, SampleTimeFine, Quat_W..Z, FreeAcc_X..Z)",
                           file=name, line=h + 1)
     sync = header.get("SyncStatus")
     nf = len(names)
@@ -232,12 +248,15 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
                       lines_arr, name, "PacketCounter")
     stf = unwrap_clock(_ints(list(cols[where["SampleTimeFine"]]), row_lines, name, "SampleTimeFine"), WRAP,
                        lines_arr, name, "SampleTimeFine")
-    values = np.column_stack([_floats(list(cols[where[c]]), row_lines, name, c) for c in QUAT + FREE_ACC])
-    qn = np.linalg.norm(values[:, :4], axis=1)
-    bad = np.flatnonzero(np.isfinite(qn) & (np.abs(qn - 1.0) > 0.01))
-    if bad.size:
-        raise FormatError(f"the quaternion is not a unit quaternion (norm {qn[bad[0]]:.4g})", file=name,
-                          line=int(lines_arr[bad[0]]), column="Quat_W")
+    values = np.column_stack([_floats(list(cols[where[c]]), row_lines, name, c) for c in signal_cols])
+    if rate_quantities:
+        values[:, 3:6] *= DEG  # the DOT writes the gyroscope in deg/s
+    else:
+        qn = np.linalg.norm(values[:, :4], axis=1)
+        bad = np.flatnonzero(np.isfinite(qn) & (np.abs(qn - 1.0) > 0.01))
+        if bad.size:
+            raise FormatError(f"the quaternion is not a unit quaternion (norm {qn[bad[0]]:.4g})", file=name,
+                              line=int(lines_arr[bad[0]]), column="Quat_W")
     ticks = float(np.median(np.diff(stf) / np.diff(pc)))
     rate = STF_HZ / ticks
     source_txt = "SampleTimeFine steps"
@@ -257,10 +276,12 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
                           file=name, line=_line_of(lines, "SyncStatus"))
     tag = header.get("DeviceTag") or None
     ids = tuple(sorted({x.lower() for x in (tag, header.get("DeviceAddress")) if x}))
-    return SensorTable(name=name, device_id=tag, kind=KIND, clock=stf, clock_wrap=WRAP,
-                       ticks_per_sample=ticks, counter=pc, counter_wrap=WRAP, rate_hz=rate,
-                       rate_source=source_txt, values=values, lines=lines_arr, fill=slerp_fill,
-                       to_imu=dot_to_imu, column_groups=(0, 0, 0, 0, 1, 2, 3), header=header, ids=ids,
+    common = dict(name=name, device_id=tag, kind=KIND, clock=stf, clock_wrap=WRAP, ticks_per_sample=ticks,
+                  counter=pc, counter_wrap=WRAP, rate_hz=rate, rate_source=source_txt, values=values,
+                  lines=lines_arr, header=header, ids=ids)
+    if rate_quantities:
+        return SensorTable(**common, fill=linear_fill, to_imu=split_acc_gyr, signals=("Acc", "Gyr"))
+    return SensorTable(**common, fill=slerp_fill, to_imu=dot_to_imu, column_groups=(0, 0, 0, 0, 1, 2, 3),
                        signals=("Quat", "FreeAcc"))
 
 
@@ -276,8 +297,8 @@ def read_xsens_dot_pair(files: Sequence[Any] = (), thigh_id: str | None = None, 
     """Read a thigh and a shank Xsens DOT CSV into one :class:`~estimator.recording.Recording`.
 
     Sensors are picked by DeviceTag (``thigh_id``/``shank_id``) or given as files; samples are matched on
-    the synchronised SampleTimeFine clock, holes ≤ 100 ms are filled (quaternion slerp), then specific
-    force and angular rate are reconstructed (see the module docstring).
+    the synchronised SampleTimeFine clock, holes ≤ 100 ms are filled (linearly; a quaternion by slerp), and
+    for a sensor-fusion file specific force and angular rate are reconstructed (see the module docstring).
     """
     t, s = choose_pair(files, lambda f: read_xsens_dot(f, rate_hz=rate_hz), thigh_id=thigh_id,
                        shank_id=shank_id, thigh=thigh, shank=shank, kind="Xsens DOT")

@@ -3,6 +3,7 @@
 const RULES = [
   [/uncertainty band is the filter's own/i, 'Wider uncertainty band', 'This recording is outside what the band was calibrated on (quiet standing at the start, a standing knee, sensors that do not vibrate), so the wider, conservative band is shown.'],
   [/vibrates? on (its|their) segments?/i, 'Sensor vibrating on its strap', 'A sensor rattled on its segment (a loose strap), so the signals were smoothed to what a knee does; strap it tighter for the next recording.'],
+  [/disagree more than in any recording/i, 'Uncertainty band may be too narrow', 'The two sensors fit the knee model worse than any recording the band was calibrated on, so the real error may be larger than the band.'],
   [/no quiet standing/i, 'No quiet standing at the start', 'Angles are relative to the quietest moment, not to upright standing.'],
   [/do not move like the two sides of a knee/i, 'Sensors may be misplaced', 'Check that one sensor is on the thigh and one on the shank of the same leg and that neither slipped. The angles are not reliable.'],
   [/knee axis was vertical/i, 'Not a standing knee', 'Only the flexion angle is meaningful in this recording.'],

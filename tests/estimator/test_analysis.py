@@ -286,3 +286,17 @@ def test_a_rattling_sensor_is_detected_and_does_not_become_the_knee_axis():
     assert any("filter's own, wider one" in w for w in kin.quality.warnings)
     err = rms(angles(kin) - truth_angles(sim.truth))
     assert err[0] < 2.0 and err[1] < 1.5 and err[2] < 2.0, err
+
+
+def test_misfit_factor_stops_at_the_largest_calibrated_misfit():
+    """Beyond the training recordings' largest misfit the power law would be extrapolated (×500 at a misfit
+    of 6): the band grows with the misfit up to misfit_max, then stays."""
+    from estimator.analysis import EstimatorSettings, angle_uncertainty
+
+    s = EstimatorSettings()
+    sd = np.full((4, 3), np.radians(0.5))
+    flexion = np.radians([0.0, 10.0, 45.0, 90.0])
+    bands = [angle_uncertainty(sd, flexion, m, s) for m in (0.1, 1.0, s.misfit_max, 6.4, 100.0)]
+    assert np.all(bands[1] > bands[0]) and np.all(bands[2] > bands[1])
+    np.testing.assert_array_equal(bands[3], bands[2])
+    np.testing.assert_array_equal(bands[4], bands[2])

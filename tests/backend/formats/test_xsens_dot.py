@@ -1,11 +1,11 @@
-"""Xsens DOT CSV: the real pair, the reconstruction of specific force and angular rate from a synthetic DOT
+"""Xsens DOT CSV: the real pairs (sensor-fusion and rate-quantities modes), the reconstruction of specific force and angular rate from a synthetic DOT
 file with a known rotation, pairing on the synchronised clock, holes, bad input."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from xsens_helpers import SHANK_DOT, THIGH_DOT
+from xsens_helpers import SHANK_DOT, SHANK_DOT_RATE, THIGH_DOT, THIGH_DOT_RATE
 
 from backend.formats.errors import FormatError
 from backend.formats.xsens_dot import read_xsens_dot, read_xsens_dot_pair
@@ -217,3 +217,43 @@ def test_same_dot_twice_and_non_overlapping(tmp_path):
     t, s = _pair_files(tmp_path, q, free, q, free, shank={"stf0": 3_000_000_000 + 600 * PERIOD_US})
     with pytest.raises(FormatError, match="do not overlap"):
         read_xsens_dot_pair(thigh=t, shank=s)
+
+
+def _rows(path):
+    """Data rows of a DOT CSV as lists of fields (after the PacketCounter header)."""
+    lines = path.read_text(encoding="utf-8-sig").split("\n")
+    h = next(i for i, ln in enumerate(lines) if ln.startswith("PacketCounter,"))
+    return [ln.split(",") for ln in lines[h + 1:] if ln.strip()]
+
+
+def test_rate_quantities_pair_is_read_in_si_and_analyses_like_a_knee():
+    """The DOT's raw inertial mode: Acc (m/s²) and Gyr (deg/s → rad/s) are genulab's inputs as they are; a
+    real knee (imt example, no reference), so only the reading is checked exactly and the analysis for
+    what any knee does."""
+    from estimator.analysis import analyze
+
+    thigh = read_xsens_dot(THIGH_DOT_RATE)
+    assert thigh.device_id == "Femur" and thigh.signals == ("Acc", "Gyr")
+    r = read_xsens_dot_pair(thigh=THIGH_DOT_RATE, shank=SHANK_DOT_RATE)
+    assert r.rate_hz == pytest.approx(1e6 / 16667) and r.n_samples == 2657
+    # sample 0 is the first SampleTimeFine both files have, written out from the text with plain floats
+    femur, tibia = _rows(THIGH_DOT_RATE), _rows(SHANK_DOT_RATE)
+    common = sorted(set(int(f[1]) for f in femur) & set(int(t[1]) for t in tibia))[0]
+    for rows, acc, gyr in ((femur, r.thigh_acc, r.thigh_gyr), (tibia, r.shank_acc, r.shank_gyr)):
+        row = next(f for f in rows if int(f[1]) == common)
+        np.testing.assert_allclose(acc[0], [float(v) for v in row[2:5]], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(gyr[0], np.radians([float(v) for v in row[5:8]]), rtol=0, atol=1e-12)
+    kin = analyze(r, side="right")
+    flexion = kin.flexion_deg
+    assert 75.0 < np.percentile(flexion, 95) < 110.0 and np.percentile(flexion, 5) > -15.0
+    q = kin.quality
+    assert q.axis_gyro_residual_rad_s / max(q.excitation_thigh_rad_s, q.excitation_shank_rad_s) < 0.3
+    assert np.all(np.abs(np.percentile(kin.varus_deg, [5, 95])) < 15.0)
+
+
+def test_rate_quantities_without_a_gyroscope_column_names_both_modes(tmp_path):
+    p = tmp_path / "femur.csv"
+    p.write_text(THIGH_DOT_RATE.read_text(encoding="utf-8-sig").replace(",Gyr_Z,", ",Gyro_Z,"), encoding="utf-8")
+    with pytest.raises(FormatError, match="missing column Gyr_Z .*Rate Quantities.*Acc_X..Z, Gyr_X..Z") as e:
+        read_xsens_dot(p)
+    assert e.value.file == str(p) and e.value.line == 12

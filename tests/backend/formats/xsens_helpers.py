@@ -15,6 +15,9 @@ SHANK_TXT = OSIM / "MT_012005D6_031-000_00B421AF.txt"     # OpenSim's test: 00B4
 THIGH_TXT = OSIM / "MT_012005D6_031-000_00B4227B.txt"     # 00B4227B = thigh
 THIGH_DOT = DOT / "LFemur_20210820_202113_831.csv"         # DeviceTag zdt
 SHANK_DOT = DOT / "LTibia_20210820_202113_811.csv"         # DeviceTag zxt
+DOT_RATE = DATA / "imt-knee-tracking2"                      # "Rate Quantities" mode, a real knee
+THIGH_DOT_RATE = DOT_RATE / "femur.csv"                     # DeviceTag Femur
+SHANK_DOT_RATE = DOT_RATE / "tibia.csv"                     # DeviceTag Tibia
 
 
 class Export:
