@@ -11,13 +11,11 @@ Data: ``$GENULAB_SHARED/data/realdata/`` (default ``shared`` next to the reposit
 copied; see each folder's PROVENANCE.md):
 
 * ``imt_knee_tracking/knee_tracking1`` and ``knee_tracking2`` — Movella DOT CSV ("Inertial data Mode - Rate
-  Quantities (with mag)"), DeviceTag Femur (→ thigh) and Tibia (→ shank), 60 Hz, Acc in m/s², Gyr in deg/s
-  (converted to rad/s here).  The backend's DOT reader reads only the quaternion/free-acceleration mode, so the
-  few columns are parsed here.  The two sensors are aligned on SampleTimeFine (µs, synchronised clocks; the
-  PacketCounters of a pair are offset by one): only the stamps both sensors recorded are kept; if a stamp were
-  missing in one sensor it would be linearly interpolated on a uniform grid (counted and printed).  The leg
-  (left/right) is not documented: analysed as the right leg (varus and rotation signs flip for a left leg; the
-  plausibility limits are symmetric).
+  Quantities (with mag)"), DeviceTag Femur (→ thigh) and Tibia (→ shank), 60 Hz, Acc in m/s², Gyr in deg/s,
+  read with ``backend.formats.xsens_dot.read_xsens_dot_pair`` (rad/s; paired on the synchronised
+  SampleTimeFine; the PacketCounters of a pair are offset by one).  The leg (left/right) is not documented:
+  analysed as the right leg (varus and rotation signs flip for a left leg; the plausibility limits are
+  symmetric).
 * ``opensim_core_xsens_apdm/MT_*.txt`` — Xsens MTw pair, MT Manager text exports, 100 Hz, read with
   ``backend.formats.xsens_txt.read_xsens_txt_pair`` (SI units: m/s², rad/s; matched on PacketCounter).  The
   labels 00B4227B → thigh, 00B421AF → shank come only from OpenSim's unit test; leg side and mounting are not
@@ -77,8 +75,6 @@ STANDING_ANGLE_CAUTION_DEG = 5.0  # |mean angle| over the standing window (0 by 
 HF_HZ = 5.0  # human segment motion is mostly below this: gyro power above it is vibration / wobble
 HF_CAUTION = 0.3  # share of a sensor's gyro power above HF_HZ
 LOWPASS_DIAGNOSTIC_HZ = 4.0  # diagnostic re-run on low-passed inputs when the hinge misfit warns (0: off)
-DOT_STF_HZ = 1_000_000.0  # Movella DOT SampleTimeFine: µs
-DOT_WRAP = 1 << 32
 
 
 def shared_dir() -> Path:
@@ -105,90 +101,13 @@ class Case:
 # loaders
 
 
-def _read_dot_csv(path: Path) -> tuple[dict[str, str], np.ndarray, np.ndarray, np.ndarray]:
-    """A Movella DOT "Rate Quantities" CSV → (header fields, SampleTimeFine µs unwrapped (N,) int, acc m/s² (N, 3),
-    gyr deg/s as written (N, 3))."""
-    lines = path.read_text(encoding="utf-8-sig").splitlines()
-    header: dict[str, str] = {}
-    h = None
-    for i, ln in enumerate(lines[:50]):
-        if ln.startswith("PacketCounter"):
-            h = i
-            break
-        if "," in ln and not ln.startswith("sep="):
-            k, v = ln.split(",", 1)
-            header[k.strip().rstrip(":").strip()] = v.strip()
-    if h is None:
-        raise ValueError(f"{path.name}: no column header starting with PacketCounter")
-    names = [c.strip() for c in lines[h].split(",")]
-    need = ["SampleTimeFine", "Acc_X", "Acc_Y", "Acc_Z", "Gyr_X", "Gyr_Y", "Gyr_Z"]
-    missing = [c for c in need if c not in names]
-    if missing:
-        raise ValueError(f"{path.name}: missing columns {missing} (measurement mode "
-                         f"{header.get('Measurement Mode')!r})")
-    data = np.loadtxt(lines[h + 1:], delimiter=",", usecols=[names.index(c) for c in need], ndmin=2)
-    stf = data[:, 0].astype(np.int64)
-    # unwrap the u32 µs clock
-    stf = stf + DOT_WRAP * np.concatenate([[0], np.cumsum(np.diff(stf) < -DOT_WRAP // 2)])
-    return header, stf, data[:, 1:4], data[:, 4:7]
-
-
-def _align_on_clock(ticks: dict[str, np.ndarray], values: dict[str, np.ndarray], ticks_per_s: float
-                    ) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
-    """Two sensors' samples on one uniform grid over the clock span both cover (grid step = the median step of
-    the first sensor).  Where a grid point is a stamp of the sensor the sample is used as is; otherwise it is
-    linearly interpolated (counted).  Returns (time_s from 0, {name: values on the grid}, notes)."""
-    names = list(ticks)
-    step = int(np.median(np.diff(ticks[names[0]])))
-    lo = max(int(t[0]) for t in ticks.values())
-    hi = min(int(t[-1]) for t in ticks.values())
-    if hi <= lo:
-        raise ValueError("the two sensors' clocks do not overlap")
-    grid = lo + step * np.arange((hi - lo) // step + 1, dtype=np.int64)
-    out, notes = {}, []
-    for nm in names:
-        t = ticks[nm]
-        steps = np.unique(np.diff(t))
-        idx = np.searchsorted(t, grid)
-        idx_c = np.clip(idx, 0, t.size - 1)
-        exact = t[idx_c] == grid
-        v = values[nm]
-        if np.all(exact):
-            out[nm] = v[idx_c]
-        else:
-            out[nm] = np.stack([np.interp(grid, t, v[:, j]) for j in range(v.shape[1])], axis=1)
-        before = int(np.searchsorted(t, lo))
-        after = int(t.size - np.searchsorted(t, hi, side="right"))
-        notes.append(f"{nm}: {t.size} samples, clock steps {', '.join(str(int(s)) for s in steps[:4])}"
-                     f"{' …' if steps.size > 4 else ''} ticks; {before} sample(s) before and {after} after the "
-                     f"common span dropped; {int(np.sum(~exact))} grid point(s) interpolated")
-    return (grid - lo) / ticks_per_s, out, notes
-
-
 def load_dot(folder: Path) -> Loaded:
-    tabs = {}
-    hdrs = {}
-    for seg, fname in (("thigh", "femur.csv"), ("shank", "tibia.csv")):
-        hdr, stf, acc, gyr_deg = _read_dot_csv(folder / fname)
-        hdrs[seg] = hdr
-        tabs[seg] = (stf, acc, gyr_deg)
-    notes = []
-    for seg, fname in (("thigh", "femur.csv"), ("shank", "tibia.csv")):
-        h = hdrs[seg]
-        stf, acc, gyr_deg = tabs[seg]
-        notes.append(f"{fname}: DeviceTag {h.get('DeviceTag')!r} → {seg}; {h.get('Measurement Mode')!r}, "
-                     f"OutputRate {h.get('OutputRate')}, SyncStatus {h.get('SyncStatus')}; "
-                     f"raw |Gyr| 99.5th pct {np.percentile(np.linalg.norm(gyr_deg, axis=1), 99.5):.0f} "
-                     f"(deg/s, as PROVENANCE says; ×π/180 → rad/s), median |Acc| "
-                     f"{np.median(np.linalg.norm(acc, axis=1)):.2f} m/s²")
-        if (h.get("SyncStatus") or "").lower() != "synced":
-            raise ValueError(f"{fname}: SyncStatus {h.get('SyncStatus')!r}, the clocks cannot be matched")
-    ticks = {seg: tabs[seg][0] for seg in tabs}
-    vals = {seg: np.hstack([tabs[seg][1], np.radians(tabs[seg][2])]) for seg in tabs}
-    t, v, align_notes = _align_on_clock(ticks, vals, DOT_STF_HZ)
-    notes.append("time base: aligned on SampleTimeFine (µs); " + "; ".join(align_notes))
-    rec = Recording(time_s=t, thigh_acc=v["thigh"][:, :3], thigh_gyr=v["thigh"][:, 3:],
-                    shank_acc=v["shank"][:, :3], shank_gyr=v["shank"][:, 3:], source=f"{folder.name} (DOT)")
+    from backend.formats.xsens_dot import read_xsens_dot_pair
+
+    rec = read_xsens_dot_pair(thigh=folder / "femur.csv", shank=folder / "tibia.csv")
+    notes = ["read with backend.formats.xsens_dot.read_xsens_dot_pair ('Rate Quantities' mode: Acc m/s², Gyr "
+             "deg/s → rad/s): DeviceTag Femur → thigh, Tibia → shank; samples matched on the synchronised "
+             "SampleTimeFine by the reader" + (f"; reader: {'; '.join(rec.warnings)}" if rec.warnings else "")]
     caveats = ["leg side not documented (analysed as right: varus/rotation signs flip for a left leg)",
                "sensor mounting on the segments not documented"]
     return Loaded(rec, notes, caveats)
