@@ -177,13 +177,35 @@ def check_rate(rate: float, name: str, source: str) -> float:
 # choosing the thigh and the shank file
 # ----------------------------------------------------------------------------------------------------
 
+THIGH_NAMES = ("thigh", "femur", "upperleg", "upper_leg", "upper leg")
+SHANK_NAMES = ("shank", "tibia", "lowerleg", "lower_leg", "lower leg", "shin")
+
+
+def _pair_by_segment_name(tables: list[SensorTable]) -> tuple[SensorTable, SensorTable] | None:
+    """(thigh, shank) when there are two sensors and their device ids name the segments (a DOT DeviceTag
+    set to "Femur"/"Tibia", "RThigh"/"RShank"): one says thigh and not shank, the other the reverse.
+    Anything less clear is left to the user."""
+    if len(tables) != 2:
+        return None
+
+    def says(table: SensorTable, names: tuple[str, ...]) -> bool:
+        return any(word in (table.device_id or "").lower() for word in names)
+
+    thighs = [t for t in tables if says(t, THIGH_NAMES) and not says(t, SHANK_NAMES)]
+    shanks = [t for t in tables if says(t, SHANK_NAMES) and not says(t, THIGH_NAMES)]
+    if len(thighs) == 1 and len(shanks) == 1 and thighs[0] is not shanks[0]:
+        return thighs[0], shanks[0]
+    return None
+
+
 def choose_pair(files: Sequence[Any], read: Callable[[Any], SensorTable], *, thigh_id: str | None = None,
                 shank_id: str | None = None, thigh: Any = None, shank: Any = None,
                 kind: str = "Xsens") -> tuple[SensorTable, SensorTable]:
     """Read the files and pick the thigh and the shank sensor.
 
     Either ``thigh`` and ``shank`` name the two files, or ``thigh_id``/``shank_id`` pick them among
-    ``files`` by device id (with two files, one id is enough: the other file is the other segment).
+    ``files`` by device id (with two files, one id is enough: the other file is the other segment).  Two
+    sensors whose device ids name their segments ("Femur"/"Tibia", "LThigh"/"LShank") need neither.
     Which file is which is never guessed from the order: swapping them would swap the knee angles.
     """
     files = list(files or [])
@@ -207,6 +229,10 @@ def choose_pair(files: Sequence[Any], read: Callable[[Any], SensorTable], *, thi
                           file=str(files[0]))
     tables = [read(f) for f in files]
     if not thigh_id and not shank_id:
+        named = _pair_by_segment_name(tables)
+        if named is not None:
+            _check_distinct(*named)
+            return named
         listing = "; ".join(f"{t.name} (device {t.device_id or 'unknown'})" for t in tables[:4])
         raise FormatError(f"say which sensor is on the thigh and which on the shank: --thigh-id ID "
                           f"--shank-id ID, or --thigh FILE --shank FILE (files: {listing})")

@@ -257,3 +257,20 @@ def test_rate_quantities_without_a_gyroscope_column_names_both_modes(tmp_path):
     with pytest.raises(FormatError, match="missing column Gyr_Z .*Rate Quantities.*Acc_X..Z, Gyr_X..Z") as e:
         read_xsens_dot(p)
     assert e.value.file == str(p) and e.value.line == 12
+
+
+def test_sensors_whose_tags_name_the_segments_need_no_ids(tmp_path):
+    """DeviceTag "Femur"/"Tibia" say which is which, whatever the order of the files; tags that do not
+    (zdt/zxt) still have to be picked."""
+    explicit = read_xsens_dot_pair(thigh=THIGH_DOT_RATE, shank=SHANK_DOT_RATE)
+    for files in ([THIGH_DOT_RATE, SHANK_DOT_RATE], [SHANK_DOT_RATE, THIGH_DOT_RATE]):
+        r = read_xsens_dot_pair(files)
+        np.testing.assert_array_equal(r.thigh_gyr, explicit.thigh_gyr)
+        np.testing.assert_array_equal(r.shank_acc, explicit.shank_acc)
+    with pytest.raises(FormatError, match="say which sensor is on the thigh"):
+        read_xsens_dot_pair([THIGH_DOT, SHANK_DOT])
+    both = tmp_path / "both.csv"  # a tag naming both segments is not a name
+    both.write_text(SHANK_DOT_RATE.read_text(encoding="utf-8-sig").replace("DeviceTag:,Tibia", "DeviceTag:,FemurTibia"),
+                    encoding="utf-8")
+    with pytest.raises(FormatError, match="say which sensor is on the thigh"):
+        read_xsens_dot_pair([THIGH_DOT_RATE, both])
