@@ -60,6 +60,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from accuracy import run_peer  # noqa: E402 - the same peer call (and failure handling) as the accuracy bench
 from estimator.recording import Recording, units_problem  # noqa: E402
 
 REALDATA = Path("data") / "realdata"
@@ -262,25 +263,8 @@ def run_genulab(rec: Recording, side: str) -> dict:
     kin = analyze(rec, side=side)
     elapsed = time.perf_counter() - t0
     q = kin.quality
-    misfit = q.axis_gyro_residual_rad_s / max(q.excitation_thigh_rad_s, q.excitation_shank_rad_s, 1e-9)
-    return {"kin": kin, "time_s": elapsed, "hinge_misfit": misfit,
+    return {"kin": kin, "time_s": elapsed, "hinge_misfit": q.hinge_misfit,
             "hinge_misfit_warning": EstimatorSettings().hinge_misfit_warning}
-
-
-def run_peer(rec: Recording, side: str, standing_window_s) -> dict:
-    try:
-        from peer_qmt import peer_knee_angles
-    except Exception as exc:  # noqa: BLE001
-        return {"unavailable": f"peer not available ({type(exc).__name__}: {exc}); pip install -e '.[bench]'"}
-    t0 = time.perf_counter()
-    try:
-        out = peer_knee_angles(rec, side, standing_window_s=standing_window_s)
-    except Exception as exc:  # noqa: BLE001 - the peer reports its own failures, but be safe
-        return {"failed": f"{type(exc).__name__}: {exc}", "time_s": time.perf_counter() - t0}
-    res = {"time_s": time.perf_counter() - t0, "out": out, "info": out["info"]}
-    if out["info"].get("failed_step"):
-        res["failed"] = f"step {out['info']['failed_step']}: {out['info']['error']}"
-    return res
 
 
 def _rng(p: tuple[float, float]) -> str:

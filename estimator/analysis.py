@@ -138,6 +138,17 @@ class QualitySummary:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def hinge_misfit(self) -> float:
+        """The axis fit's gyro residual as a share of the larger segment's motion (the "do not move like a
+        knee" warning fires above ``EstimatorSettings.hinge_misfit_warning``)."""
+        return hinge_misfit(self.axis_gyro_residual_rad_s, self.excitation_thigh_rad_s, self.excitation_shank_rad_s)
+
+
+def hinge_misfit(gyro_residual_rad_s: float, excitation_thigh_rad_s: float, excitation_shank_rad_s: float) -> float:
+    """Axis-fit gyro residual / the larger segment's rms angular speed (both rad/s): 0 for a perfect hinge."""
+    return gyro_residual_rad_s / max(excitation_thigh_rad_s, excitation_shank_rad_s, 1e-9)
+
 
 @dataclass(frozen=True)
 class KneeKinematics:
@@ -369,7 +380,8 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
     # the axis term grows with the flexion away from the standing pose that defined the frames
     uncertainty_settings = s
     if vertical_axis or not standing.found_standing or vibrating:
-        # outside what the model was calibrated on (standing knees with a horizontal axis): keep the
+        # outside what the model was calibrated on (standing knees with a horizontal axis, sensors that do
+        # not vibrate): keep the
         # filter's own, conservative sd unscaled.  On the encoder rig (bench/real.py, no standing, one trial
         # with a vertical axis) the scaled band covered only 17–82 % of the samples on two of four trials.
         uncertainty_settings = replace(s, uncertainty_smoother=(1.0, 1.0, 1.0))
@@ -388,11 +400,11 @@ def analyze(recording: Recording, side: str = "right", *, settings: EstimatorSet
         sd = np.sqrt(sd**2 + np.array([alignment.thigh.sagittal_sd**2 + alignment.shank.sagittal_sd**2,
                                        alignment.thigh.frontal_sd**2 + alignment.shank.frontal_sd**2, 0.0]))
     flex_range = float(np.ptp(flex) / DEG)
-    hinge_misfit = joint.gyro_residual_rms / max(joint.excitation_thigh, joint.excitation_shank, 1e-9)
-    if hinge_misfit > s.hinge_misfit_warning:
+    misfit_of_hinge = hinge_misfit(joint.gyro_residual_rms, joint.excitation_thigh, joint.excitation_shank)
+    if misfit_of_hinge > s.hinge_misfit_warning:
         # simulated knees, soft tissue and consumer sensors included, stay below ~0.08
         warnings.append(f"the two sensors do not move like the two sides of a knee (hinge misfit "
-                        f"{hinge_misfit:.2f} of the segment motion): check that one is on the thigh and one on "
+                        f"{misfit_of_hinge:.2f} of the segment motion): check that one is on the thigh and one on "
                         "the shank of the same leg and that neither slipped; the angles are not reliable")
     if flex_range < 20.0:
         warnings.append(f"the knee bent only {flex_range:.0f}° in this recording: the joint axis is poorly "

@@ -247,7 +247,7 @@ def test_rate_quantities_pair_is_read_in_si_and_analyses_like_a_knee():
     flexion = kin.flexion_deg
     assert 75.0 < np.percentile(flexion, 95) < 110.0 and np.percentile(flexion, 5) > -15.0
     q = kin.quality
-    assert q.axis_gyro_residual_rad_s / max(q.excitation_thigh_rad_s, q.excitation_shank_rad_s) < 0.3
+    assert q.hinge_misfit < 0.3
     assert np.all(np.abs(np.percentile(kin.varus_deg, [5, 95])) < 15.0)
 
 
