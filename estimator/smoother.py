@@ -502,12 +502,41 @@ def _nb_measure(k, p, state, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga,
     return p
 
 
+# Memory: the backward pass needs the filtered covariance P_{k|k} (12×12, 1152 B) of every node; kept for
+# all nodes that is 415 MB for a 2 h recording at 40 Hz nodes, most of the analysis' peak (issue 15.6).  The
+# kernel therefore keeps only a checkpoint (state and P) every SEGMENT_NODES nodes and, going backwards,
+# re-runs the forward filter over one segment at a time from its checkpoint.  The re-run executes exactly the
+# same arithmetic on the same inputs, so the result is bit-identical to storing every P (one extra forward
+# pass, about a third of the smoother's time); memory per node is the 14-float state and the 3×3 relative
+# covariance.
+SEGMENT_NODES = 2048
+
+
+@numba.njit(cache=True)
+def _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga, s_gb,
+                    s_jca, s_axis, noise_a, noise_b, bias_walk):
+    """One forward EKF step at node k: predict from k−1 (k > 0), then the updates at k.  ``state`` is
+    updated in place; returns P_{k|k}."""
+    if k > 0:
+        ra = _nb_matrix(state[0:4])
+        rb = _nb_matrix(state[4:8])
+        q_a, q_b = _nb_propagate(inc_a[k], inc_b[k], dt, state[0:4], state[4:8], state[8:11], state[11:14])
+        state[0:4] = q_a
+        state[4:8] = q_b
+        p = _nb_predict_cov(p, ra, rb, dt, noise_a[k], noise_b[k], bias_walk)
+    return _nb_measure(k, p, state, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga, s_gb, s_jca, s_axis)
+
+
 @numba.njit(cache=True)
 def _nb_smooth(dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga, s_gb, s_jca, s_axis,
-               noise_a, noise_b, bias_walk, q0_a, q0_b, b0_a, b0_b, p0):
+               noise_a, noise_b, bias_walk, q0_a, q0_b, b0_a, b0_b, p0, seg):
     n = inc_a.shape[0]
-    states = np.empty((n, 14))  # q_a, q_b, b_a, b_b after the updates at k
-    pf = np.empty((n, N_STATE, N_STATE))
+    n_seg = (n + seg - 1) // seg
+    # checkpoint j: the filtered state and P at node j·seg − 1 (j = 0: the prior), from which the filter
+    # resumes at node j·seg
+    ck_state = np.empty((n_seg, 14))
+    ck_p = np.empty((n_seg, N_STATE, N_STATE))
+    smoothed = np.empty((n, 14))  # the filtered states first (q_a, q_b, b_a, b_b after the updates at k)
     state = np.empty(14)
     state[0:4] = _nb_normalize(q0_a)
     state[4:8] = _nb_normalize(q0_b)
@@ -515,66 +544,77 @@ def _nb_smooth(dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s
     state[11:14] = b0_b
     p = p0.copy()
     for k in range(n):
-        if k > 0:
-            ra = _nb_matrix(state[0:4])
-            rb = _nb_matrix(state[4:8])
-            q_a, q_b = _nb_propagate(inc_a[k], inc_b[k], dt, state[0:4], state[4:8], state[8:11], state[11:14])
-            state[0:4] = q_a
-            state[4:8] = q_b
-            p = _nb_predict_cov(p, ra, rb, dt, noise_a[k], noise_b[k], bias_walk)
-        p = _nb_measure(k, p, state, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga, s_gb, s_jca, s_axis)
-        states[k] = state
-        pf[k] = p
+        if k % seg == 0:
+            ck_state[k // seg] = state
+            ck_p[k // seg] = p
+        p = _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b,
+                            s_ga, s_gb, s_jca, s_axis, noise_a, noise_b, bias_walk)
+        smoothed[k] = state
 
-    smoothed = states.copy()
     cov_rel = np.empty((n, 3, 3))
-    ps = pf[n - 1].copy()
+    seg_states = np.empty((seg, 14))
+    pf = np.empty((seg, N_STATE, N_STATE))     # P_{k|k} of the segment being smoothed
+    ps = p.copy()                              # P^s_{n−1} = P_{n−1|n−1}
     cov_rel[n - 1] = ps[3:6, 3:6] + ps[0:3, 0:3] - ps[0:3, 3:6] - ps[3:6, 0:3]
     diff = np.empty(N_STATE)
-    for k in range(n - 2, -1, -1):
-        qp_a, qp_b = _nb_propagate(inc_a[k + 1], inc_b[k + 1], dt, states[k, 0:4], states[k, 4:8],
-                                   states[k, 8:11], states[k, 11:14])
-        ra = _nb_matrix(states[k, 0:4])
-        rb = _nb_matrix(states[k, 4:8])
-        fp = _nb_f_times(pf[k], ra, rb, dt)
-        p_pred = _nb_predict_cov_from_fp(fp, ra, rb, dt, noise_a[k + 1], noise_b[k + 1], bias_walk)
-        c = _nb_cholesky_solve(p_pred, fp).T  # P_{k|k} Fᵀ P_{k+1|k}⁻¹ (P_pred symmetric)
-        diff[0:3] = _nb_log(_nb_qmul(smoothed[k + 1, 0:4], _nb_conj(qp_a)))
-        diff[3:6] = _nb_log(_nb_qmul(smoothed[k + 1, 4:8], _nb_conj(qp_b)))
-        diff[6:12] = smoothed[k + 1, 8:14] - states[k, 8:14]
-        dx = np.zeros(N_STATE)
-        for i in range(N_STATE):
-            acc = 0.0
-            for j in range(N_STATE):
-                acc += c[i, j] * diff[j]
-            dx[i] = acc
-        smoothed[k, 0:4] = _nb_normalize(_nb_qmul(_nb_exp(dx[0:3]), states[k, 0:4]))
-        smoothed[k, 4:8] = _nb_normalize(_nb_qmul(_nb_exp(dx[3:6]), states[k, 4:8]))
-        smoothed[k, 8:14] = states[k, 8:14] + dx[6:12]
-        # P^s_k = P_{k|k} + C (P^s_{k+1} − P_{k+1|k}) Cᵀ
-        d = ps - p_pred
-        cd = np.zeros((N_STATE, N_STATE))
-        for i in range(N_STATE):
-            for j in range(N_STATE):
+    for j in range(n_seg - 1, -1, -1):
+        k0 = j * seg
+        k1 = min(n, k0 + seg)
+        state[:] = ck_state[j]
+        p = ck_p[j].copy()
+        for k in range(k0, k1):                # the forward filter again, from the checkpoint
+            p = _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b,
+                                s_ga, s_gb, s_jca, s_axis, noise_a, noise_b, bias_walk)
+            seg_states[k - k0] = state
+            pf[k - k0] = p
+        for k in range(min(k1, n - 1) - 1, k0 - 1, -1):
+            st = seg_states[k - k0]
+            pk = pf[k - k0]
+            qp_a, qp_b = _nb_propagate(inc_a[k + 1], inc_b[k + 1], dt, st[0:4], st[4:8], st[8:11], st[11:14])
+            ra = _nb_matrix(st[0:4])
+            rb = _nb_matrix(st[4:8])
+            fp = _nb_f_times(pk, ra, rb, dt)
+            p_pred = _nb_predict_cov_from_fp(fp, ra, rb, dt, noise_a[k + 1], noise_b[k + 1], bias_walk)
+            c = _nb_cholesky_solve(p_pred, fp).T  # P_{k|k} Fᵀ P_{k+1|k}⁻¹ (P_pred symmetric)
+            diff[0:3] = _nb_log(_nb_qmul(smoothed[k + 1, 0:4], _nb_conj(qp_a)))
+            diff[3:6] = _nb_log(_nb_qmul(smoothed[k + 1, 4:8], _nb_conj(qp_b)))
+            diff[6:12] = smoothed[k + 1, 8:14] - st[8:14]
+            dx = np.zeros(N_STATE)
+            for i in range(N_STATE):
                 acc = 0.0
-                for inner in range(N_STATE):
-                    acc += c[i, inner] * d[inner, j]
-                cd[i, j] = acc
-        ps = pf[k].copy()
-        for i in range(N_STATE):
-            for j in range(i, N_STATE):
-                acc = 0.0
-                for inner in range(N_STATE):
-                    acc += cd[i, inner] * c[j, inner]
-                ps[i, j] += acc
-                if j != i:
-                    ps[j, i] = ps[i, j]
-        cov_rel[k] = ps[3:6, 3:6] + ps[0:3, 0:3] - ps[0:3, 3:6] - ps[3:6, 0:3]
+                for jj in range(N_STATE):
+                    acc += c[i, jj] * diff[jj]
+                dx[i] = acc
+            smoothed[k, 0:4] = _nb_normalize(_nb_qmul(_nb_exp(dx[0:3]), st[0:4]))
+            smoothed[k, 4:8] = _nb_normalize(_nb_qmul(_nb_exp(dx[3:6]), st[4:8]))
+            smoothed[k, 8:14] = st[8:14] + dx[6:12]
+            # P^s_k = P_{k|k} + C (P^s_{k+1} − P_{k+1|k}) Cᵀ
+            d = ps - p_pred
+            cd = np.zeros((N_STATE, N_STATE))
+            for i in range(N_STATE):
+                for jj in range(N_STATE):
+                    acc = 0.0
+                    for inner in range(N_STATE):
+                        acc += c[i, inner] * d[inner, jj]
+                    cd[i, jj] = acc
+            ps = pk.copy()
+            for i in range(N_STATE):
+                for jj in range(i, N_STATE):
+                    acc = 0.0
+                    for inner in range(N_STATE):
+                        acc += cd[i, inner] * c[jj, inner]
+                    ps[i, jj] += acc
+                    if jj != i:
+                        ps[jj, i] = ps[i, jj]
+            cov_rel[k] = ps[3:6, 3:6] + ps[0:3, 0:3] - ps[0:3, 3:6] - ps[3:6, 0:3]
     return smoothed, cov_rel
 
 
-def smooth(inp: SmootherInputs) -> SmootherResult:
-    """Forward EKF + backward RTS (numba kernel).  See the module docstring for the model."""
+def smooth(inp: SmootherInputs, segment_nodes: int = SEGMENT_NODES) -> SmootherResult:
+    """Forward EKF + backward RTS (numba kernel).  See the module docstring for the model.  ``segment_nodes``:
+    nodes between the filter's checkpoints (memory only: any value ≥ 1 gives the same result)."""
+    if segment_nodes < 1:
+        raise ValueError(f"segment_nodes must be at least 1, got {segment_nodes}")
     c = np.ascontiguousarray
     f64 = lambda a: c(np.asarray(a, dtype=np.float64))  # noqa: E731
     smoothed, cov_rel = _nb_smooth(
@@ -582,7 +622,7 @@ def smooth(inp: SmootherInputs) -> SmootherResult:
         f64(inp.jca_thigh), f64(inp.jca_shank), f64(inp.axis_thigh), f64(inp.axis_shank),
         f64(inp.sigma_grav_thigh), f64(inp.sigma_grav_shank), f64(inp.sigma_jca), f64(inp.sigma_axis),
         f64(inp.angle_noise_thigh), f64(inp.angle_noise_shank), float(inp.bias_walk), f64(inp.q0_thigh), f64(inp.q0_shank),
-        f64(inp.b0_thigh), f64(inp.b0_shank), f64(inp.p0))
+        f64(inp.b0_thigh), f64(inp.b0_shank), f64(inp.p0), int(segment_nodes))
     return SmootherResult(smoothed[:, 0:4], smoothed[:, 4:8], smoothed[:, 8:11], smoothed[:, 11:14], cov_rel)
 
 

@@ -94,6 +94,24 @@ def test_agreement_check_would_catch_a_small_difference(case, both):
         _assert_agree(ref, fast)
 
 
+@pytest.mark.parametrize("segment_nodes", [1, 7, 100, 359, 360, 361])
+def test_checkpointed_backward_pass_is_bit_identical_for_any_segment_length(case, both, segment_nodes):
+    # the kernel keeps P only every segment_nodes nodes and re-runs the filter per segment (memory, issue
+    # 15.6); the re-run repeats the same arithmetic, so every output must equal the default's bit for bit,
+    # including segments that do not divide the 360 nodes and a single segment longer than the recording
+    _, fast = both
+    assert case.increment_thigh.shape[0] == 360
+    assert fast.q_world_thigh.shape[0] == 360
+    other = smooth(case, segment_nodes=segment_nodes)
+    for field in dataclasses.fields(fast):
+        np.testing.assert_array_equal(getattr(other, field.name), getattr(fast, field.name), err_msg=field.name)
+
+
+def test_segment_length_below_one_is_refused(case):
+    with pytest.raises(ValueError, match="segment_nodes"):
+        smooth(case, segment_nodes=0)
+
+
 def _assert_symmetric_psd(cov):
     scale = np.max(np.linalg.norm(cov, axis=(1, 2)))
     assert np.max(np.abs(cov - np.transpose(cov, (0, 2, 1)))) <= 1e-12 * scale
