@@ -2,7 +2,9 @@
 
 Every row that belongs to a clinic carries ``clinic_id`` so that each query can be scoped to the user's
 clinic with one filter (another clinic's ids then simply do not exist: 404).  Raw upload bytes are kept
-verbatim in ``upload_file.content`` (deferred, so listing sessions never loads them).  An analysis is a
+verbatim in ``upload_file_chunk`` rows of at most 1 MiB each, written and read one chunk at a time so that no
+process holds a whole upload in memory (issue 15.6); files stored before revision 0007 keep their bytes in
+``upload_file.content`` (deferred, so listing sessions never loads them).  An analysis is a
 separate row per run: re-running keeps the previous result as the session's ``current_analysis`` until
 the new one is done.
 """
@@ -126,7 +128,17 @@ class UploadFile(Base):
     filename: Mapped[str] = mapped_column(String(255))
     size_bytes: Mapped[int] = mapped_column(BigInteger)
     sha256: Mapped[str] = mapped_column(String(64))
-    content: Mapped[bytes] = deferred(mapped_column(LargeBinary))
+    # the whole file, only for files stored before revision 0007; newer ones are in UploadFileChunk
+    content: Mapped[bytes | None] = deferred(mapped_column(LargeBinary, nullable=True))
+
+
+class UploadFileChunk(Base):
+    """One piece of an uploaded file: the file is the concatenation of its chunks in ``seq`` order (0, 1, …)."""
+
+    __tablename__ = "upload_file_chunk"
+    file_id: Mapped[int] = mapped_column(ForeignKey("upload_file.id"), primary_key=True)
+    seq: Mapped[int] = mapped_column(Integer, primary_key=True)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
 
 
 class Analysis(Base):

@@ -501,22 +501,9 @@ def render_pdf(html: str) -> bytes:
     return HTML(string=html, base_url=str(TEMPLATES) + os.sep, url_fetcher=fetcher).write_pdf()
 
 
-def release_memory() -> None:
-    """Give back what a report's figures and PDF layout allocated: collect the reference cycles
-    (matplotlib's figures and WeasyPrint's layout tree hold many) and return the freed heap to the operating
-    system (glibc keeps it otherwise: a long report's hundreds of MB stayed with the process, issue 15.6)."""
-    import ctypes
-    import gc
-
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):      # not glibc (musl, macOS): the collection is all there is
-        pass
-
-
 def render_report(inp: ReportInput) -> bytes:
     """The report as PDF bytes.  Raises :class:`ReportError` for unusable input, :class:`ReportUnavailable`
-    when the renderer's system libraries are missing.  A long-running process calls :func:`release_memory`
-    once it has dropped the input too (the service does, backend/api/routers/report.py)."""
+    when the renderer's system libraries are missing.  A long-running process calls
+    :func:`backend.memory.release_memory` once it has dropped the input too (the service does,
+    backend/api/routers/report.py)."""
     return render_pdf(render_html(inp))

@@ -6,7 +6,6 @@ another machine).  Results are an ``.npz`` of float64 arrays (the same numbers t
 
 from __future__ import annotations
 
-import hashlib
 import io
 import logging
 import os
@@ -30,6 +29,7 @@ from backend.db.engine import overload_reason
 from backend.db.models import Analysis, RecordingSession, SessionAlignment, UploadFile, utcnow
 from backend.formats.angles_csv import ANGLE_COLUMNS
 from backend.formats.errors import FormatError
+from backend.services import upload_store
 from estimator.recording import Recording, RecordingError
 from estimator.warning_codes import AnalysisWarning
 
@@ -137,15 +137,23 @@ def parse_staged(files: Sequence[StagedFile], *, thigh_id: str | None = None,
     return fmt, recording
 
 
-def write_staged(directory: Path, named_sources: Sequence[tuple[str | None, bytes | BinaryIO]]) -> list[StagedFile]:
-    """Write ``(client filename, bytes or a binary file object)`` into ``directory`` under safe, distinct
-    base names (the readers take paths; names matter for sniffing and for the messages)."""
-    staged, used = [], set()
-    for i, (name, source) in enumerate(named_sources):
+def _staged_names(names: Sequence[str | None]) -> list[str]:
+    """Safe, distinct base names for the client filenames ``names``."""
+    out, used = [], set()
+    for i, name in enumerate(names):
         fname = safe_filename(name, i)
         if fname in used:
             fname = f"{i + 1}-{fname}"
         used.add(fname)
+        out.append(fname)
+    return out
+
+
+def write_staged(directory: Path, named_sources: Sequence[tuple[str | None, bytes | BinaryIO]]) -> list[StagedFile]:
+    """Write ``(client filename, bytes or a binary file object)`` into ``directory`` under safe, distinct
+    base names (the readers take paths; names matter for sniffing and for the messages)."""
+    staged = []
+    for fname, (_, source) in zip(_staged_names([name for name, _ in named_sources]), named_sources):
         p = directory / fname
         with open(p, "wb") as out:
             if isinstance(source, (bytes, bytearray, memoryview)):
@@ -250,6 +258,22 @@ def sweep_stale_staging(tmp_root: Path, *, unlocked_max_age_s: float = UNLOCKED_
     return removed
 
 
+def stage_stored_files(db: Session, tmp_root: Path, files: Sequence[tuple[int, str]]) -> tuple[Staging, list[StagedFile]]:
+    """The stored uploads ``(file id, client filename)`` copied chunk by chunk into a fresh :class:`Staging`
+    (see :mod:`backend.services.upload_store`); the caller calls ``staging.cleanup()`` in a ``finally``."""
+    staging = Staging(tmp_root, "staged-")
+    try:
+        staged = []
+        for (file_id, _), fname in zip(files, _staged_names([name for _, name in files])):
+            with open(staging.path / fname, "wb") as out:
+                upload_store.copy_file(db, file_id, out)
+            staged.append(StagedFile(fname, staging.path / fname))
+        return staging, staged
+    except BaseException:                        # e.g. disk full: nothing is left behind
+        staging.cleanup()
+        raise
+
+
 def stage_bytes(tmp_root: Path, named_contents: Sequence[tuple[str, bytes]]) -> tuple[Staging, list[StagedFile]]:
     """:func:`write_staged` into a fresh :class:`Staging` under ``tmp_root``; returns (staging, files).  The
     caller calls ``staging.cleanup()`` in a ``finally``."""
@@ -276,9 +300,7 @@ def create_session(db: Session, *, clinic_id: int, patient_id: int, user_id: int
     db.add(sess)
     db.flush()
     for i, f in enumerate(files):
-        content = f.path.read_bytes()
-        db.add(UploadFile(session_id=sess.id, position=i, filename=f.filename, size_bytes=len(content),
-                          sha256=hashlib.sha256(content).hexdigest(), content=content))
+        upload_store.store_file(db, session_id=sess.id, position=i, filename=f.filename, path=f.path)
     analysis = Analysis(session_id=sess.id, status="queued", stage="queued", enqueued_at=utcnow())
     db.add(analysis)
     db.flush()
@@ -440,7 +462,7 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
             sess = db.get(RecordingSession, analysis.session_id)
             files = db.scalars(select(UploadFile).where(UploadFile.session_id == sess.id)
                                .order_by(UploadFile.position)).all()
-            named = [(f.filename, f.content) for f in files]
+            stored = [(f.id, f.filename) for f in files]
             side, task, thigh_id, shank_id = sess.side, sess.task, sess.thigh_id, sess.shank_id
             previous = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
             previous_cycles = (previous.cycles or [], previous.excluded_cycles or []) if previous else ([], [])
@@ -450,8 +472,11 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
                               .order_by(SessionAlignment.id.desc()).limit(1))
             alignment_doc, alignment_id = (saved.document, saved.id) if saved is not None else (None, None)
         del files
-        staging, staged = stage_bytes(tmp_root, named)
-        del named
+        with db_factory() as db:
+            try:
+                staging, staged = stage_stored_files(db, tmp_root, stored)
+            except upload_store.StoredFileDamaged as exc:
+                raise UploadRejected(f"{exc}; upload the recording again") from None
         _, recording = parse_staged(staged, thigh_id=thigh_id, shank_id=shank_id)
         staging.cleanup()          # the recording is in memory: the copy on disk is not needed any more
         progress("parsed", 0.05, force=True)
@@ -503,6 +528,9 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
         if staging is not None:
             staging.cleanup()
         sweep_stale_staging(tmp_root)      # what a killed job on this data dir left behind
+        from backend.memory import release_memory
+
+        release_memory()                   # a long recording's arrays are freed: give the heap back
 
 
 def carry_over_exclusions(old_cycles: list[dict], old_excluded: list[int], new_cycles: list[dict]) -> list[int]:

@@ -145,7 +145,7 @@ def get_report(session_id: RowId, request: Request, user: CurrentUser, db: DbDep
             try:
                 return _report(session_id, request, user, db, pseudonymise)
             finally:                # the arrays, figures and layout are dropped now: give the memory back
-                from backend.report.render import release_memory
+                from backend.memory import release_memory
 
                 release_memory()
     except ReportBusy as exc:
