@@ -645,47 +645,69 @@ def preintegrate(gyr: np.ndarray, sample_dt: float, step: int) -> tuple[np.ndarr
     return nodes, increments
 
 
+# Memory: the interpolation below makes about twenty (N, 4) temporaries; over a whole 2 h recording at 100 Hz
+# they peaked at +456 MB (issue 15.6).  It therefore runs over blocks of FULL_RATE_BLOCK samples, each
+# starting at a node, into preallocated outputs.  Every operation is per sample (quaternion products, rotation
+# vectors, interpolation), so the result does not depend on the block length (tested).
+FULL_RATE_BLOCK = 1 << 16
+
+
 def to_full_rate(result: SmootherResult, nodes: np.ndarray, gyr_thigh: np.ndarray, gyr_shank: np.ndarray,
-                 sample_dt: float, n_samples: int) -> SmootherResult:
+                 sample_dt: float, n_samples: int, block_samples: int = FULL_RATE_BLOCK) -> SmootherResult:
     """Orientations, biases and covariance at every sample from a node-rate smoother result.
 
     Between two nodes the gyros are integrated forward from the earlier node; the small mismatch with
     the later node's smoothed orientation is spread linearly over the interval (both ends are exact
-    at the nodes).  Biases and covariance are interpolated linearly.
+    at the nodes).  Biases and covariance are interpolated linearly.  ``nodes`` must be
+    ``0, step, 2·step, …`` (as :func:`preintegrate` makes them); ``block_samples``: memory only.
     """
     step = int(nodes[1] - nodes[0]) if nodes.size > 1 else 1
     if step == 1 and nodes.size == n_samples:
         return result
-    idx = np.arange(n_samples)
+    if block_samples < 1:
+        raise ValueError(f"block_samples must be at least 1, got {block_samples}")
+    out = SmootherResult(np.empty((n_samples, 4)), np.empty((n_samples, 4)), np.empty((n_samples, 3)),
+                         np.empty((n_samples, 3)), np.empty((n_samples, 3, 3)))
+    block = max(1, block_samples // step) * step          # whole node intervals per block
+    for a in range(0, n_samples, block):
+        _full_rate_block(result, nodes, step, gyr_thigh, gyr_shank, sample_dt, n_samples, a,
+                         min(n_samples, a + block), out)
+    return out
+
+
+def _full_rate_block(result: SmootherResult, nodes: np.ndarray, step: int, gyr_thigh: np.ndarray,
+                     gyr_shank: np.ndarray, sample_dt: float, n_samples: int, a: int, b: int,
+                     out: SmootherResult) -> None:
+    """:func:`to_full_rate` for the samples ``a:b`` (``a`` a node), written into ``out``."""
+    idx = np.arange(a, b)
     k = np.minimum(idx // step, nodes.size - 1)  # node at or before each sample
     j = idx - nodes[k]
     has_next = k + 1 < nodes.size
     frac = np.where(has_next, j / step, 0.0)
-    out = {}
-    per_sample_a = qt.from_rotvec(0.5 * (gyr_thigh[1:] + gyr_thigh[:-1]) * sample_dt)
-    per_sample_b = qt.from_rotvec(0.5 * (gyr_shank[1:] + gyr_shank[:-1]) * sample_dt)
-    for name, q_nodes, bias_nodes, per_sample in (
-            ("thigh", result.q_world_thigh, result.bias_thigh, per_sample_a),
-            ("shank", result.q_world_shank, result.bias_shank, per_sample_b)):
+    k_next = np.minimum(k + 1, nodes.size - 1)
+    # the per-sample rotations i → i+1 this block uses: i from nodes[k[0]] = a to nodes[k[-1]] + step − 1
+    lo, hi = a, min(n_samples - 1, int(nodes[k[-1]]) + step)
+    for q_out, bias_out, q_nodes, bias_nodes, gyr in (
+            (out.q_world_thigh, out.bias_thigh, result.q_world_thigh, result.bias_thigh, gyr_thigh),
+            (out.q_world_shank, out.bias_shank, result.q_world_shank, result.bias_shank, gyr_shank)):
+        per_sample = qt.from_rotvec(0.5 * (gyr[lo + 1:hi + 1] + gyr[lo:hi]) * sample_dt)   # row r: lo + r
         # forward integration within each interval, bias of the earlier node removed
         q_fwd = q_nodes[k].copy()
-        partial = np.tile(qt.IDENTITY, (n_samples, 1))
+        partial = np.tile(qt.IDENTITY, (idx.size, 1))
         for jj in range(1, step + 1):
             sel = j >= jj
-            partial[sel] = qt.multiply(partial[sel], per_sample[idx[sel] - j[sel] + jj - 1])
+            partial[sel] = qt.multiply(partial[sel], per_sample[idx[sel] - j[sel] + jj - 1 - lo])
         q_fwd = qt.multiply(qt.multiply(q_fwd, partial), qt.from_rotvec(-bias_nodes[k] * (j * sample_dt)[:, None]))
+        del partial
         # mismatch at the next node, from a full-interval forward integration
-        k_next = np.minimum(k + 1, nodes.size - 1)
-        full = np.tile(qt.IDENTITY, (n_samples, 1))
+        full = np.tile(qt.IDENTITY, (idx.size, 1))
         for jj in range(step):
             sel = has_next
-            src = np.minimum(nodes[k] + jj, per_sample.shape[0] - 1)
+            src = np.minimum(nodes[k] + jj, n_samples - 2) - lo
             full[sel] = qt.multiply(full[sel], per_sample[src[sel]])
         end_fwd = qt.multiply(qt.multiply(q_nodes[k], full), qt.from_rotvec(-bias_nodes[k] * step * sample_dt))
         mismatch = qt.to_rotvec(qt.multiply(q_nodes[k_next], qt.conjugate(end_fwd)))
-        q_full = qt.normalize(qt.multiply(qt.from_rotvec(frac[:, None] * mismatch), q_fwd))
-        bias_full = bias_nodes[k] + frac[:, None] * (bias_nodes[k_next] - bias_nodes[k])
-        out[name] = (q_full, bias_full)
-    k_next = np.minimum(k + 1, nodes.size - 1)
-    cov = result.cov_relative[k] + frac[:, None, None] * (result.cov_relative[k_next] - result.cov_relative[k])
-    return SmootherResult(out["thigh"][0], out["shank"][0], out["thigh"][1], out["shank"][1], cov)
+        q_out[a:b] = qt.normalize(qt.multiply(qt.from_rotvec(frac[:, None] * mismatch), q_fwd))
+        bias_out[a:b] = bias_nodes[k] + frac[:, None] * (bias_nodes[k_next] - bias_nodes[k])
+    cov = result.cov_relative
+    out.cov_relative[a:b] = cov[k] + frac[:, None, None] * (cov[k_next] - cov[k])

@@ -212,3 +212,25 @@ def test_full_rate_reconstruction_is_exact_at_nodes_and_follows_the_gyro():
     held = np.degrees(qt.angle_between(tr.q_world_shank_sensor[nodes][np.arange(rec.n_samples) // step],
                                        tr.q_world_shank_sensor))
     assert held.max() > 1.0
+
+
+@pytest.mark.parametrize("block_samples", [1, 5, 64, 1000])
+def test_full_rate_reconstruction_does_not_depend_on_its_block_length(block_samples):
+    # to_full_rate runs over blocks of samples to bound its temporaries (issue 15.6); every step is per
+    # sample, so any block length must give the single-block result bit for bit (a block boundary that cut
+    # a node interval or shifted the gyro rotations by one would not)
+    from estimator.smoother import SmootherResult, preintegrate, to_full_rate
+
+    sim = simulate("gait", noise="mtw", seed=4, rate_hz=120.0, duration_s=10.0)
+    rec = sim.recording
+    n = rec.n_samples - 1                        # the last interval is not a whole one
+    rng = np.random.default_rng(0)
+    nodes, _ = preintegrate(rec.thigh_gyr[:n], 1 / 120.0, 3)
+    k = nodes.size
+    nodal = SmootherResult(sim.truth.q_world_thigh_sensor[nodes], sim.truth.q_world_shank_sensor[nodes],
+                           rng.normal(0, 0.01, (k, 3)), rng.normal(0, 0.01, (k, 3)), rng.normal(0, 1, (k, 3, 3)))
+    args = (nodal, nodes, rec.thigh_gyr[:n], rec.shank_gyr[:n], 1 / 120.0, n)
+    whole = to_full_rate(*args, block_samples=n)
+    blocked = to_full_rate(*args, block_samples=block_samples)
+    for field in dataclasses.fields(whole):
+        np.testing.assert_array_equal(getattr(blocked, field.name), getattr(whole, field.name), err_msg=field.name)
