@@ -19,6 +19,7 @@ import numpy as np
 from estimator import quaternion as qt
 
 SIDES = ("right", "left")
+_BLOCK_SAMPLES = 1 << 16      # samples per block of knee_angles (memory only)
 
 
 def _side_sign(side: str) -> float:
@@ -46,11 +47,18 @@ def knee_angles(q_thigh_shank: np.ndarray, side: str) -> tuple[np.ndarray, np.nd
     R[0,1] = -sin a cos b, R[1,1] = cos a cos b.  Singular only at |b| = 90°, far outside a knee's range.
     """
     s = _side_sign(side)
-    r = qt.to_matrix(q_thigh_shank)
-    b = np.arcsin(np.clip(r[..., 2, 1], -1.0, 1.0))
-    c = np.arctan2(-r[..., 2, 0], r[..., 2, 2])
-    a = np.arctan2(-r[..., 0, 1], r[..., 1, 1])
-    return -a, s * b, s * c
+    q = np.asarray(q_thigh_shank)
+    flat = q.reshape(-1, 4)
+    out = np.empty((3, flat.shape[0]))
+    # in blocks: the rotation matrices of a whole 2 h recording would be a 52 MB temporary (issue 15.6); the
+    # angles are per sample, so the blocks do not change them
+    for i in range(0, flat.shape[0], _BLOCK_SAMPLES):
+        r = qt.to_matrix(flat[i:i + _BLOCK_SAMPLES])
+        out[1, i:i + _BLOCK_SAMPLES] = s * np.arcsin(np.clip(r[..., 2, 1], -1.0, 1.0))
+        out[2, i:i + _BLOCK_SAMPLES] = s * np.arctan2(-r[..., 2, 0], r[..., 2, 2])
+        out[0, i:i + _BLOCK_SAMPLES] = -np.arctan2(-r[..., 0, 1], r[..., 1, 1])
+    shape = q.shape[:-1]
+    return out[0].reshape(shape)[()], out[1].reshape(shape)[()], out[2].reshape(shape)[()]   # [()]: 0-d → scalar
 
 
 def knee_angles_jacobian(q_thigh_shank: np.ndarray, side: str) -> np.ndarray:

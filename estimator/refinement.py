@@ -17,17 +17,29 @@ from estimator import quaternion as qt
 from estimator.joint_axis import JointModel, lever_matrices
 from estimator.smoother import SmootherResult
 
+BLOCK_SAMPLES = 1 << 16        # samples per block of relative_angular_velocity (memory only)
+
 
 def relative_angular_velocity(result: SmootherResult, gyr_thigh: np.ndarray,
                               gyr_shank: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ω_rel = R_shank (ω_shank − b_shank) − R_thigh (ω_thigh − b_thigh), (n, 3) rad/s, expressed in the
-    thigh and in the shank sensor frame, from a smoother result and the gyros (n, 3) at its samples."""
-    r_thigh = qt.to_matrix(result.q_world_thigh)
-    r_shank = qt.to_matrix(result.q_world_shank)
-    w_thigh = np.einsum("nij,nj->ni", r_thigh, gyr_thigh - result.bias_thigh)  # world frame
-    w_shank = np.einsum("nij,nj->ni", r_shank, gyr_shank - result.bias_shank)
-    rel_world = w_shank - w_thigh
-    return np.einsum("nji,nj->ni", r_thigh, rel_world), np.einsum("nji,nj->ni", r_shank, rel_world)
+    thigh and in the shank sensor frame, from a smoother result and the gyros (n, 3) at its samples.
+
+    Computed over blocks of :data:`BLOCK_SAMPLES` samples: the rotation matrices and products are (n, 3, 3)
+    and (n, 3) temporaries, about 160 MB at once for a 2 h recording (issue 15.6); every step is per sample,
+    so the values do not depend on the blocks."""
+    n = gyr_thigh.shape[0]
+    out_thigh, out_shank = np.empty((n, 3)), np.empty((n, 3))
+    for a in range(0, n, BLOCK_SAMPLES):
+        b = min(n, a + BLOCK_SAMPLES)
+        r_thigh = qt.to_matrix(result.q_world_thigh[a:b])
+        r_shank = qt.to_matrix(result.q_world_shank[a:b])
+        w_thigh = np.einsum("nij,nj->ni", r_thigh, gyr_thigh[a:b] - result.bias_thigh[a:b])  # world frame
+        w_shank = np.einsum("nij,nj->ni", r_shank, gyr_shank[a:b] - result.bias_shank[a:b])
+        rel_world = w_shank - w_thigh
+        out_thigh[a:b] = np.einsum("nji,nj->ni", r_thigh, rel_world)
+        out_shank[a:b] = np.einsum("nji,nj->ni", r_shank, rel_world)
+    return out_thigh, out_shank
 
 
 def refine_axes(joint: JointModel, result: SmootherResult, gyr_thigh: np.ndarray, gyr_shank: np.ndarray,
