@@ -20,7 +20,7 @@ walk of that length at 100 Hz (``estimator.simulate``, MTw noise), analyses it a
 every report request (``cycles_view``), then makes the report in a fresh process — so that its peak RSS is
 the report's, not the analysis' — once cold and ``--repeats``-1 times warm, printing per report the time,
 the process' peak RSS and its RSS after the report once memory is given back
-(``backend.report.render.release_memory``, as the service does after each report).  Targets: ≤ 5 s and
+(``backend.memory.release_memory``, as the service does after each report).  Targets: ≤ 5 s and
 ≤ 400 MB.  Only the long recording: ``--long-hours 2 --skip-short``.
 """
 
@@ -174,7 +174,10 @@ def render_child(pickled: Path, repeats: int, out_dir: Path | None) -> None:
     imports_mb = _rss_mb()
     with open(pickled, "rb") as fh:
         inp = pickle.load(fh)
-    release = getattr(render, "release_memory", None)      # absent before issue 15.6
+    try:
+        from backend.memory import release_memory as release
+    except ImportError:                                    # before it moved there
+        release = getattr(render, "release_memory", None)  # absent before issue 15.6
     input_mb = sum(v.nbytes for v in inp.angles.values()) / 2**20
     out = {"imports_mb": imports_mb, "rss_before_mb": _rss_mb(), "input_mb": input_mb, "reports": []}
     for k in range(repeats):
