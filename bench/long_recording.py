@@ -1,0 +1,211 @@
+"""Long-recording bench (issue 15.6): time and memory of one long recording through the real service.
+
+Starts ``genulab serve`` on 127.0.0.1 (fresh temporary data dir, SQLite, no analysis thread inside it:
+``GENULAB_EMBEDDED_WORKERS=0``) and one ``genulab worker --workers 1`` on the same data dir, so that the
+API's memory (upload, report) and the analysis' memory are each a process of their own.  The recording is a
+walk of ``--hours`` (default 2) at 100 Hz, simulated by ``estimator.simulate`` (MTw noise; simulate() makes
+at most 1 h, so a longer walk is that hour repeated with time running on) and written as an open CSV, or the
+file given with ``--csv``.
+
+Per step it prints the wall time and the process' peak RSS (VmHWM of /proc/PID/status, reset through
+/proc/PID/clear_refs before the step) over its RSS just before the step:
+
+* *upload*: ``POST /api/patients/{id}/sessions`` with the file streamed from disk (the server stages it in
+  chunks, parses it to validate it and stores it in 1 MiB chunks) — target: no whole-file read, i.e. a peak
+  far below the file's size plus its parsed arrays;
+* *analysis*: the worker's run of the queued analysis, from the upload's answer until the session is done —
+  target ≤ 300 B per sample pair over the worker's idle RSS; also the worker's RSS once it is done (memory
+  given back after each job);
+* *angles*: ``GET /api/sessions/{id}/angles?max_points=8000`` (the dashboard's decimated curves), then without
+  ``max_points`` (every sample);
+* *report*: ``GET /api/sessions/{id}/report.pdf`` twice (cold, warm) — target ≤ 5 s and ≤ 400 MB for the whole
+  process — and the server's RSS after it.
+
+Figures only; nothing is asserted (exit 1 only when a request fails).  Run: ``python bench/long_recording.py``
+(about 2 min on 2 cores for 2 h), ``--hours 0.5`` while developing, ``--keep`` to keep the data dir.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import httpx  # noqa: E402
+
+from tests.backend.service.harness import Process, free_port  # noqa: E402
+
+EMAIL, PASSWORD, CLINIC = "long@bench.example", "long-bench-password-1", "Long Bench Clinic"
+ANALYSIS_TARGET_B_PER_PAIR = 300.0
+REPORT_TARGET_S, REPORT_TARGET_MB = 5.0, 400.0
+
+
+def _status(pid: int) -> dict[str, int]:
+    """VmRSS and VmHWM of process ``pid``, MB."""
+    text = Path(f"/proc/{pid}/status").read_text()
+    return {k: int(re.search(rf"{k}:\s+(\d+)", text).group(1)) / 1024 for k in ("VmRSS", "VmHWM")}
+
+
+def _reset_peak(pid: int) -> float:
+    """Reset the peak RSS of ``pid`` to its current RSS (Linux ≥ 4.0); returns that RSS, MB."""
+    Path(f"/proc/{pid}/clear_refs").write_text("5")
+    return _status(pid)["VmRSS"]
+
+
+def make_walk(hours: float, path: Path) -> int:
+    import numpy as np
+
+    from backend.formats.open_csv import write_session_csv
+    from estimator.recording import Recording
+    from estimator.simulate import simulate
+
+    parts = max(1, int(np.ceil(hours)))
+    rec = simulate("gait", side="right", noise="mtw", seed=3, rate_hz=100.0,
+                   duration_s=hours * 3600.0 / parts).recording
+    if parts > 1:
+        n, dt = rec.n_samples, 1.0 / rec.rate_hz
+        rec = Recording(time_s=np.concatenate([rec.time_s + k * n * dt for k in range(parts)]),
+                        **{f: np.concatenate([getattr(rec, f)] * parts)
+                           for f in ("thigh_acc", "thigh_gyr", "shank_acc", "shank_gyr")})
+    write_session_csv(path, rec)
+    return rec.n_samples
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--hours", type=float, default=2.0, help="length of the simulated walk (default 2)")
+    p.add_argument("--csv", type=Path, help="upload this open CSV instead of a simulated walk")
+    p.add_argument("--keep", action="store_true", help="keep the temporary data dir and logs")
+    args = p.parse_args(argv)
+
+    tmp = Path(tempfile.mkdtemp(prefix="genulab-long-"))
+    data = tmp / "data"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GENULAB_")}
+    env.update({"GENULAB_DATA_DIR": str(data), "GENULAB_DEMO": "false", "GENULAB_EMBEDDED_WORKERS": "0",
+                "PYTHONUNBUFFERED": "1"})
+    procs: list[Process] = []
+    try:
+        if args.csv:
+            path = args.csv
+            n_pairs = None
+        else:
+            path = tmp / "long-walk.csv"
+            t0 = time.perf_counter()
+            n_pairs = make_walk(args.hours, path)
+            print(f"simulated a {args.hours:g} h walk at 100 Hz in {time.perf_counter() - t0:.0f} s")
+        size_mb = path.stat().st_size / 2**20
+        print(f"recording: {path.name}, {size_mb:.0f} MB" + (f", {n_pairs} sample pairs" if n_pairs else ""))
+        r = subprocess.run([sys.executable, "-m", "backend.cli", "create-user", "--email", EMAIL, "--password",
+                            PASSWORD, "--clinic", CLINIC], cwd=ROOT, env=env, capture_output=True, text=True)
+        if r.returncode != 0:
+            print(f"create-user failed: {r.stderr}")
+            return 1
+        port = free_port()
+        base = f"http://127.0.0.1:{port}"
+        server = Process(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
+        worker = Process(["worker", "--workers", "1"], env, tmp / "worker.log")
+        procs += [server, worker]
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(base + "/api/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline or server.proc.poll() is not None:
+                print(f"genulab serve did not start:\n{server.log()[-3000:]}")
+                return 1
+            time.sleep(0.2)
+        client = httpx.Client(base_url=base, timeout=httpx.Timeout(900.0, connect=30.0))
+        client.post("/api/auth/login", json={"email": EMAIL, "password": PASSWORD}).raise_for_status()
+        csrf = {"X-CSRF-Token": client.cookies["csrftoken"]}
+        pid = client.post("/api/patients", json={"display_name": "Long Walk"}, headers=csrf).json()["id"]
+        time.sleep(2.0)                    # both processes idle, imports done
+        print(f"idle RSS: server {_status(server.proc.pid)['VmRSS']:.0f} MB, worker "
+              f"{_status(worker.proc.pid)['VmRSS']:.0f} MB")
+
+        before_server = _reset_peak(server.proc.pid)
+        before_worker = _reset_peak(worker.proc.pid)
+        t0 = time.perf_counter()
+        with open(path, "rb") as fh:       # httpx streams a file object's multipart body
+            resp = client.post(f"/api/patients/{pid}/sessions", headers=csrf,
+                               files=[("files", (path.name, fh, "text/csv"))],
+                               data={"side": "right", "task": "gait"})
+        t_upload = time.perf_counter() - t0
+        if resp.status_code != 201:
+            print(f"upload answered {resp.status_code}: {resp.text[:500]}")
+            return 1
+        sid = resp.json()["id"]
+        up = _status(server.proc.pid)
+        print(f"upload    {t_upload:6.1f} s; server peak {up['VmHWM']:.0f} MB (+{up['VmHWM'] - before_server:.0f} "
+              f"over {before_server:.0f}; the file is {size_mb:.0f} MB), RSS after {up['VmRSS']:.0f} MB")
+
+        t0 = time.perf_counter()
+        while True:
+            s = client.get(f"/api/sessions/{sid}").json()
+            status = s.get("status") or (s.get("analysis") or {}).get("status")
+            if status in ("done", "failed"):
+                break
+            if time.perf_counter() - t0 > 1800:
+                print("the analysis did not finish within 30 min")
+                return 1
+            time.sleep(0.5)
+        t_analysis = time.perf_counter() - t0
+        if status != "done":
+            print(f"the analysis failed: {s}")
+            return 1
+        wk = _status(worker.proc.pid)
+        time.sleep(2.0)                    # the job's end (staging swept, memory given back) follows "done"
+        wk["VmRSS"] = _status(worker.proc.pid)["VmRSS"]
+        n_pairs = n_pairs or int(s.get("n_samples") or 0)
+        extra = wk["VmHWM"] - before_worker
+        per_pair = extra * 2**20 / n_pairs if n_pairs else float("nan")
+        print(f"analysis  {t_analysis:6.1f} s (upload answered → done); worker peak {wk['VmHWM']:.0f} MB "
+              f"(+{extra:.0f} over {before_worker:.0f} idle = {per_pair:.0f} B per sample pair, target "
+              f"≤ {ANALYSIS_TARGET_B_PER_PAIR:.0f}: {'within' if per_pair <= ANALYSIS_TARGET_B_PER_PAIR else 'OVER'}); "
+              f"worker RSS after the job {wk['VmRSS']:.0f} MB")
+
+        for query, what in (("?max_points=8000", "as the dashboard asks (frontend/js/plots.js MAX_POINTS)"),
+                            ("", "every sample (the API's default)")):
+            before_server = _reset_peak(server.proc.pid)
+            t0 = time.perf_counter()
+            ra = client.get(f"/api/sessions/{sid}/angles{query}")
+            t_angles = time.perf_counter() - t0
+            an = _status(server.proc.pid)
+            print(f"angles    {t_angles:6.2f} s ({ra.status_code}, {len(ra.content) / 1024:.0f} kB) {what}; server "
+                  f"peak +{an['VmHWM'] - before_server:.0f} MB, RSS after {an['VmRSS']:.0f} MB")
+        for label in ("cold", "warm"):
+            before_server = _reset_peak(server.proc.pid)
+            t0 = time.perf_counter()
+            rr = client.get(f"/api/sessions/{sid}/report.pdf")
+            t_report = time.perf_counter() - t0
+            st = _status(server.proc.pid)
+            ok = t_report <= REPORT_TARGET_S and st["VmHWM"] <= REPORT_TARGET_MB
+            print(f"report    {t_report:6.2f} s {label} ({rr.status_code}, {len(rr.content) / 1024:.0f} kB); server "
+                  f"peak {st['VmHWM']:.0f} MB (+{st['VmHWM'] - before_server:.0f}), RSS after {st['VmRSS']:.0f} MB; "
+                  f"targets ≤ {REPORT_TARGET_S:.0f} s, ≤ {REPORT_TARGET_MB:.0f} MB: {'within' if ok else 'OVER'}")
+            if rr.status_code != 200:
+                print(rr.text[:500])
+                return 1
+        print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        return 0
+    finally:
+        for proc in procs:
+            proc.stop()
+        if args.keep:
+            print(f"kept {tmp}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
