@@ -10,23 +10,25 @@ rad/s, both in the sensor frame.  The full contract — every rule and every err
 Reading is two-tier so that clean files are fast and bad files get an exact location: rows are parsed in
 chunks with :func:`numpy.loadtxt`; a chunk it refuses (missing values, quotes, a broken row) is re-read
 line by line with :func:`float`, which either yields its values or names the line, column and text.
+The file is streamed in blocks (never held whole), so memory is about the size of the values read.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import math
 import os
 import re
-from itertools import repeat
+from itertools import chain, repeat
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from backend.formats.errors import FormatError
-from backend.formats.source import load_bytes
-from backend.formats.truncation import CutRow, Kinds, cut_row, tail_start
+from backend.formats.source import Blocks, open_blocks
+from backend.formats.truncation import CutRow, Kinds, cut_row, field_width, tail_start
 from estimator.recording import (GRAVITY, MAX_RATE_HZ, MIN_DURATION_S, MIN_RATE_HZ, Recording,
                                  check_plausible, units_problem)
 from estimator.warning_codes import AnalysisWarning
@@ -40,6 +42,12 @@ TRUTH_COLUMNS: tuple[str, ...] = ("time_s", "flexion_deg", "varus_deg", "interna
 MAX_FILL_S = 0.100          # longest run of missing data that is interpolated (k missing samples = k·Δt)
 GAP_FACTOR = 1.5            # a time step > 1.5 × the median step means rows are missing
 _CHUNK_ROWS = 20_000        # rows per numpy.loadtxt call
+# The file is read this many bytes at a time (4 MiB): large enough that the per-block work costs nothing,
+# small enough that the few blocks (and their lines) alive at once are little next to the values read — so
+# memory is bounded by the output, not the file (a 2 h recording is 175 MB of text, 75 MB of values).
+_BLOCK_BYTES = 4 << 20
+_SNIFF_BYTES = 4096         # the start of a file searched for NUL bytes (a binary file)
+_UTF8_BOM = b"\xef\xbb\xbf"
 _TOL = 1e-6                 # relative tolerance on the 100 ms limit (timestamps printed with rounding)
 
 # Cell texts that mean "no sample" (compared after strip() and lower()); anything float() reads as NaN too.
@@ -63,26 +71,91 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def _load_bytes(source: Any, name: str | None) -> tuple[bytes, str]:
-    return load_bytes(source, name, expected="a CSV file")
-
-
-def _decode(data: bytes, name: str) -> str:
+def _check_start(data: bytes, name: str) -> None:
+    """Refuse a file that is not UTF-8 text, from its first bytes (at least the first _SNIFF_BYTES)."""
     if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
         raise FormatError("the file is UTF-16 text; save it as UTF-8 (or ASCII) comma-separated values",
                           file=name)
     if data[:4] == b"PK\x03\x04":
         raise FormatError("this is a zip archive (an Excel workbook?), expected comma-separated text",
                           file=name)
-    if b"\x00" in data[:4096]:
+    if b"\x00" in data[:_SNIFF_BYTES]:
         raise FormatError("this is a binary file, expected comma-separated text", file=name)
-    if data[:3] == b"\xef\xbb\xbf":
-        data = data[3:]
-    # Undecodable bytes can only matter in ignored columns; in a used cell they show up as "not a number".
-    text = data.decode("utf-8", errors="replace")
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    return text
+
+
+class _TextLines:
+    """The lines of a CSV file, decoded and split block by block exactly as the whole file decoded at once.
+
+    Iterating yields, per block read, the list of the lines completed in it (without their line end; CRLF,
+    CR and LF all end a line), in order.  After that :attr:`tail` is the text after the last line end (""
+    when the file ends with one), :attr:`tail_start` the byte offset where that starts — what
+    :func:`~backend.formats.truncation.tail_start` gives for the whole file — and :attr:`size` the file's
+    size in bytes.  Undecodable bytes become U+FFFD (they can only matter in ignored columns; in a used cell
+    they show up as "not a number"); a UTF-8 BOM is skipped.
+    """
+
+    def __init__(self, blocks: Iterable[bytes], name: str) -> None:
+        self.blocks, self.name = blocks, name
+        self.tail, self.tail_start, self.size = "", 0, 0
+
+    def __iter__(self) -> Iterator[list[str]]:
+        it = iter(self.blocks)
+        head: list[bytes] = []
+        n = 0
+        while n < _SNIFF_BYTES:                  # the checks look at the first bytes, whatever the block size
+            block = next(it, None)
+            if block is None:
+                break
+            head.append(block)
+            n += len(block)
+        first = b"".join(head)
+        del head
+        _check_start(first, self.name)
+        # an incremental decoder holds back a character cut by a block boundary: the same text as one decode
+        decode = codecs.getincrementaldecoder("utf-8")(errors="replace").decode
+        cr = False              # the text so far ends with "\r": held back, it may be the first half of a CRLF
+        part: list[str] = []    # the pieces of the line not ended yet
+        size = last_end = 0
+        skip = 3 if first[:3] == _UTF8_BOM else 0
+        for block in chain((first,), it):
+            i = max(block.rfind(b"\n"), block.rfind(b"\r"))
+            if i >= 0:
+                last_end = size + i + 1
+            size += len(block)
+            text = decode(block[skip:] if skip else block)    # only ``first`` can start with the BOM
+            skip = 0
+            if cr:
+                text, cr = "\r" + text, False
+            if text.endswith("\r"):
+                text, cr = text[:-1], True
+            lines = self._split(text, part)
+            if lines:
+                yield lines
+        text = decode(b"", True) + ("\r" if cr else "")
+        lines = self._split(text, part)
+        if lines:
+            yield lines
+        self.tail = "".join(part)
+        self.size = size
+        # no line end in the whole file: the file's one line starts at 0, or after a BOM
+        self.tail_start = last_end or tail_start(first)
+
+    @staticmethod
+    def _split(text: str, part: list[str]) -> list[str] | None:
+        """The lines that ``text`` completes; ``part`` (the line being read) is updated in place."""
+        if "\r" in text:
+            text = text.replace("\r\n", "\n").replace("\r", "\n")
+        if "\n" not in text:
+            if text:
+                part.append(text)
+            return None
+        lines = text.split("\n")
+        if part:
+            part.append(lines[0])
+            lines[0] = "".join(part)
+            part.clear()
+        part.append(lines.pop())
+        return lines
 
 
 def _split_fields(line: str) -> list[str]:
@@ -235,56 +308,182 @@ def _last_field(line: str) -> str:
     return _split_fields(line)[-1] if '"' in line else line.rsplit(",", 1)[-1]
 
 
+class _Values:
+    """The values of the data rows, chunk after chunk, in one array allocated once for the whole file.
+
+    Its rows are estimated from the file's size and the length of the first chunk's rows, with a margin;
+    memory pages never written are never resident, so the margin costs address space, not memory.  Should
+    the estimate fall short (later rows much shorter) or the size be unknown (a file object), another
+    array is started and the pieces are joined at the end.
+    """
+
+    def __init__(self, ncols: int, size: int | None) -> None:
+        self.ncols, self.size = ncols, size
+        self.nf = 1                              # fields of a row, once the header is read
+        self.parts: list[np.ndarray] = []
+        self.buf: np.ndarray | None = None
+        self.n = 0                               # rows used in buf
+        self.total = 0
+
+    def add(self, vals: np.ndarray, chunk: list[str], final: bool) -> None:
+        k = len(vals)
+        if self.buf is None and final:
+            self.buf, self.n = vals, k           # everything fits in one chunk: no copy
+            self.total += k
+            return
+        if self.buf is None or self.n + k > len(self.buf):
+            if self.buf is not None:
+                self.parts.append(self.buf[: self.n])
+                cap = max(k, self.total // 2)
+            elif self.size is not None:
+                chars = sum(map(len, chunk)) + k     # ≤ the chunk's bytes: the estimate errs on the high side
+                guess = int(self.size / (chars / k) * 1.2) + _CHUNK_ROWS
+                # ... and never above what the file can hold: a row has nf - 1 commas and a line end
+                cap = max(k, min(guess, (self.size + 1) // self.nf + 1))
+            else:
+                cap = 4 * k
+            self.buf, self.n = np.empty((cap, self.ncols)), 0
+        self.buf[self.n: self.n + k] = vals
+        self.n += k
+        self.total += k
+
+    def result(self) -> np.ndarray:
+        if self.buf is None:
+            return np.empty((0, self.ncols))
+        last = self.buf[: self.n]
+        return np.concatenate(self.parts + [last]) if self.parts else last
+
+
+def _last_fields(blocks: Blocks, name: str, first: int, stop: int) -> Iterator[str]:
+    """The last field of each physical line ``first`` ≤ line < ``stop`` (1-based), the file read again."""
+    line_no = 0
+    for lines in _TextLines(blocks, name):
+        lo, hi = max(first - 1 - line_no, 0), min(stop - 1 - line_no, len(lines))
+        if lo < hi:
+            yield from map(_last_field, lines[lo:hi])
+        line_no += len(lines)
+        if line_no >= stop - 1:
+            return
+
+
 def _read_table(source: Any, name: str | None, columns: Sequence[str], what: str, *,
                 allow_cut: bool = False) -> _Table:
     """The table of a CSV file.  With ``allow_cut`` a last row cut off by the end of the file (the rule is
-    in :mod:`backend.formats.truncation`) is left out and described in ``table.cut``."""
-    data, name = _load_bytes(source, name)
-    text = _decode(data, name)
-    if not text.strip():
-        raise FormatError("the file is empty", file=name)
-    lines = text.split("\n")
-    end = len(lines)
-    while end and not lines[end - 1].strip():
-        end -= 1
-    start = 0
-    while not lines[start].strip():
-        start += 1
-    header_line = start + 1                       # physical, 1-based
-    open_end = allow_cut and end == len(lines)    # the last line has no line end: it may be cut
-    try:
-        idx, nf = _parse_header(lines[start], header_line, name, columns, what)
-    except FormatError as exc:
-        if open_end and end == start + 1:
-            raise FormatError(f"{exc.reason}; the file ends in the middle of this line, its header: it is cut "
-                              f"short", file=name, line=header_line, column=exc.column) from None
-        raise
-    body = lines[start + 1: end]
-    if not body:
+    in :mod:`backend.formats.truncation`) is left out and described in ``table.cut``.
+
+    The file is streamed in blocks of :data:`_BLOCK_BYTES`: memory is the values plus a few blocks, and the
+    values, errors and ``cut`` are those of reading the whole text at once.
+    """
+    with open_blocks(source, name, _BLOCK_BYTES, expected="a CSV file") as blocks:
+        return _stream_table(blocks, columns, what, allow_cut)
+
+
+def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: bool) -> _Table:
+    name = blocks.name
+    text = _TextLines(blocks, name)
+    header = False
+    idx: list[int] = []
+    nf = 0
+    first_line = 0            # physical line of the first data row
+    line_no = 0               # physical lines completed so far
+    rows: list[str] = []      # data rows not parsed yet
+    blanks: list[str] = []    # blank lines after the last data row: inside the data only if a row follows
+    parsed = 0                # data rows parsed (they precede rows[0])
+    values = _Values(len(columns), blocks.size)
+    # the narrowest last field of the rows above the last, for cut_row: found lazily by reading the file
+    # again when it is asked for (rarely: a cut file whose last row has all its fields); a stream that cannot
+    # be read again is measured chunk by chunk instead (that costs about 1 µs a row)
+    eager = allow_cut and not blocks.rereadable
+    narrowest: list[str] = []
+
+    def parse(final: bool) -> None:
+        nonlocal parsed, narrowest
+        c0 = 0
+        while len(rows) - c0 >= _CHUNK_ROWS or (final and c0 < len(rows)):
+            chunk = rows[c0: c0 + _CHUNK_ROWS]
+            # Quotes are decided per chunk (they used to send the whole file to the careful parser): the
+            # fast path only sees chunks without a quote, where it either returns the very values the
+            # careful parser would or refuses the chunk (which the careful parser then reads or names the
+            # bad line of), so the values and the first error, in line order, are the same.
+            quoted = any(map(str.__contains__, chunk, repeat('"')))
+            vals = None if quoted else _loadtxt_chunk(chunk, nf, idx)
+            if vals is None:
+                vals = _careful_chunk(chunk, first_line + parsed, nf, idx, columns, name)
+            if eager:
+                narrowest = [min(chain(narrowest, map(_last_field, chunk)), key=field_width)]
+            c0 += len(chunk)
+            values.add(vals, chunk, final and c0 == len(rows) and parsed == 0)
+            parsed += len(chunk)
+        del rows[:c0]
+
+    for lines in text:
+        k = 0
+        if not header:
+            while k < len(lines) and not lines[k].strip():
+                k += 1                                     # leading blank lines
+            if k == len(lines):
+                line_no += k
+                continue
+            header = True
+            first_line = line_no + k + 2
+            idx, nf = _parse_header(lines[k], first_line - 1, name, columns, what)
+            values.nf = nf
+            k += 1
+        line_no += len(lines)
+        e = len(lines)
+        while e > k and not lines[e - 1].strip():
+            e -= 1
+        if e == k:
+            blanks += lines[k:]
+            continue
+        if blanks:
+            rows += blanks                                 # a row follows: they are inside the data
+            blanks = []
+        rows += lines[k:e]
+        blanks = lines[e:]
+        if len(rows) >= _CHUNK_ROWS:
+            parse(final=False)
+
+    # the end of the file: the last line (text.tail, without a line end) can be judged now
+    tail = text.tail
+    open_end = allow_cut and bool(tail.strip())    # the last line has no line end: it may be cut
+    if not header:
+        if not tail.strip():
+            raise FormatError("the file is empty", file=name)
+        header_line = line_no + 1
+        try:
+            _parse_header(tail, header_line, name, columns, what)
+        except FormatError as exc:
+            if open_end:
+                raise FormatError(f"{exc.reason}; the file ends in the middle of this line, its header: it is "
+                                  f"cut short", file=name, line=header_line, column=exc.column) from None
+            raise
         cut_note = " (and it ends in the middle of it: cut short?)" if open_end else ""
         raise FormatError(f"no data rows: the file has only a header{cut_note}", file=name, line=header_line)
-    first_line = header_line + 1
     cut = None
-    if open_end:
-        kinds = Kinds({j: "number" for j in idx}, MISSING_TOKENS)
-        if cut_row(_split_fields(body[-1]), nf, kinds,
-                   lambda: map(_last_field, body[:-1])):
-            cut = CutRow(name, first_line + len(body) - 1, tail_start(data), len(data), len(_split_fields(body[-1])),
-                         nf, len(body) - 1)
-            body = body[:-1]
-            if not body:
-                raise FormatError(f"no complete data row: {cut.note()}; there is nothing left to analyse",
-                                  file=name, line=cut.line)
-    quoted = '"' in text[text.index(lines[start]) + len(lines[start]):]   # quotes below the header
-    values = np.empty((len(body), len(columns)))
-    for c0 in range(0, len(body), _CHUNK_ROWS):
-        chunk = body[c0: c0 + _CHUNK_ROWS]
-        vals = None if quoted else _loadtxt_chunk(chunk, nf, idx)
-        if vals is None:
-            vals = _careful_chunk(chunk, first_line + c0, nf, idx, columns, name)
-        values[c0: c0 + len(chunk)] = vals
-    table = _Table(name, columns, values, first_line, cut)
-    inf = np.isinf(values)
+    if tail.strip():
+        rows += blanks                                     # inside the data: the last line follows them
+        above = parsed + len(rows)                         # data rows above the last line
+        tail_line = line_no + 1
+        if open_end:
+            kinds = Kinds({j: "number" for j in idx}, MISSING_TOKENS)
+            if eager:
+                last_fields = lambda: chain(narrowest, map(_last_field, rows))  # noqa: E731
+            else:
+                last_fields = lambda: _last_fields(blocks, name, first_line, tail_line)  # noqa: E731
+            fields = _split_fields(tail)
+            if cut_row(fields, nf, kinds, last_fields):
+                cut = CutRow(name, tail_line, text.tail_start, text.size, len(fields), nf, above)
+                if not above:
+                    raise FormatError(f"no complete data row: {cut.note()}; there is nothing left to analyse",
+                                      file=name, line=cut.line)
+        if cut is None:
+            rows.append(tail)
+    if not parsed and not rows:
+        raise FormatError("no data rows: the file has only a header", file=name, line=first_line - 1)
+    parse(final=True)
+    table = _Table(name, columns, values.result(), first_line, cut)
+    inf = np.isinf(table.values)
     if inf.any():
         r, j = np.argwhere(inf)[0]
         raise FormatError("infinite value", file=name, line=table.line(r), column=columns[j])

@@ -6,6 +6,8 @@ simulator, so these tests depend only on the format code.
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 
@@ -533,3 +535,225 @@ def test_truth_round_trip(tmp_path):
     back = read_truth_csv(p)
     for k in TRUTH_COLUMNS:
         assert np.array_equal(back[k], truth[k])
+
+
+# ----------------------------------------------------------------------------- streaming in small blocks
+# The reader streams the file in blocks of open_csv._BLOCK_BYTES; with tiny blocks every line end, CRLF
+# pair, BOM and multi-byte character is split somewhere, and the result must be that of the default size.
+
+BLOCKS = [1, 2, 3, 7, 64]
+
+
+def _table(data, allow_cut=True):
+    """The table (values, first line, cut) of ``data``, or the text of the error it gives."""
+    try:
+        t = open_csv._read_table(data, "s.csv", COLUMNS, "session", allow_cut=allow_cut)
+    except FormatError as exc:
+        return str(exc), exc.line, exc.column
+    return t.values, t.first_line, t.cut
+
+
+def assert_same_as_default(data, monkeypatch, tmp_path=None, allow_cut=True):
+    """Every block size gives what the default block size gives, from bytes, a path and a file object."""
+    want = _table(data, allow_cut)
+    sources = [lambda: data, lambda: io.BytesIO(data)]
+    if tmp_path is not None:
+        p = tmp_path / "s.csv"
+        p.write_bytes(data)
+        sources.append(lambda: p)
+    for block in BLOCKS:
+        monkeypatch.setattr(open_csv, "_BLOCK_BYTES", block)
+        for source in sources:
+            got = _table(source(), allow_cut)
+            if isinstance(want[0], str):
+                assert got == want, (block, source())
+            else:
+                assert not isinstance(got[0], str), (block, got)
+                np.testing.assert_array_equal(got[0], want[0])
+                assert got[1:] == want[1:], block
+    monkeypatch.undo()
+    return want
+
+
+def small_lines(**kw):
+    return to_lines(make_columns(duration=0.3, **kw))
+
+
+@pytest.mark.parametrize("newline", ["\r\n", "\r", "\n"])
+def test_blocks_line_ends(newline, monkeypatch, tmp_path):
+    want = assert_same_as_default(to_bytes(small_lines(), newline=newline), monkeypatch, tmp_path)
+    assert want[0].shape == (30, len(COLUMNS)) and want[2] is None
+
+
+@pytest.mark.parametrize("block", BLOCKS[1:])
+def test_blocks_crlf_split_at_a_block_boundary(block, monkeypatch):
+    lines = small_lines()
+    # pad the header (names are trimmed) so that its "\r" ends a block and its "\n" starts the next
+    lines[0] += " " * ((block - 1 - len(lines[0])) % block)
+    data = to_bytes(lines, newline="\r\n")
+    i = len(lines[0])                                        # the header's "\r"
+    assert i % block == block - 1 and data[i: i + 2] == b"\r\n" and data.count(b"\r\n") == 31
+    ref = _table(data)
+    monkeypatch.setattr(open_csv, "_BLOCK_BYTES", block)
+    got = _table(data)
+    np.testing.assert_array_equal(got[0], ref[0])
+    assert got[1] == ref[1] == 2
+    # and an error still names its physical line (one line end per CRLF, not two)
+    set_cell(lines, 25, "shank_acc_x", "bad")
+    data = to_bytes(lines, newline="\r\n")
+    monkeypatch.undo()
+    want = _table(data)
+    assert want[1:] == (25, "shank_acc_x")
+    monkeypatch.setattr(open_csv, "_BLOCK_BYTES", block)
+    assert _table(data) == want
+
+
+def test_blocks_cr_at_a_block_end_followed_by_a_row(monkeypatch):
+    """CR-only line ends: a block-final "\r" held back is a line end of its own when no "\n" follows."""
+    lines = small_lines()
+    lines[0] += " " * ((63 - len(lines[0])) % 64)
+    data = to_bytes(lines, newline="\r")
+    i = len(lines[0])
+    assert i % 64 == 63 and data[i: i + 1] == b"\r" and data[i + 1: i + 2] not in (b"\r", b"\n")
+    want = assert_same_as_default(data, monkeypatch)
+    assert want[0].shape[0] == 30
+
+
+def test_blocks_bom_and_multibyte_characters(monkeypatch, tmp_path):
+    cols = make_columns(duration=0.3)
+    cols["unité_µs"] = np.zeros(30)
+    lines = to_lines(cols, columns=("unité_µs",) + COLUMNS)
+    for i in range(1, len(lines)):
+        lines[i] = "µé€😀" * (i % 3) + lines[i][lines[i].index(","):]     # 2-, 3- and 4-byte characters
+    want = assert_same_as_default(b"\xef\xbb\xbf" + to_bytes(lines, newline="\r\n"), monkeypatch, tmp_path)
+    assert want[0].shape == (30, len(COLUMNS))
+    np.testing.assert_array_equal(want[0][:, 0], cols["time_s"])
+    # a BOM on a file that has no line end at all (the cut row's offset counts the BOM)
+    data = b"\xef\xbb\xbf" + ",".join(COLUMNS).encode()
+    assert "no data rows" in assert_same_as_default(data, monkeypatch)[0]
+
+
+def test_blocks_undecodable_bytes_in_an_ignored_column(monkeypatch):
+    cols = make_columns(duration=0.3)
+    cols["note"] = np.zeros(30)
+    data = to_bytes(to_lines(cols, columns=("note",) + COLUMNS)).replace(b"\n0.0,", b"\n\xc3\xff\xe2\x82,")
+    assert assert_same_as_default(data, monkeypatch)[0].shape[0] == 30
+
+
+def test_blocks_trailing_and_inner_blank_lines(monkeypatch, tmp_path):
+    lines = small_lines()
+    want = assert_same_as_default(to_bytes([""] + lines + ["", "  ", ""]), monkeypatch, tmp_path)
+    assert want[0].shape[0] == 30 and want[1] == 3          # a leading blank line moves every row down
+    inner = lines[:20] + ["", "  "] + lines[20:]
+    want = assert_same_as_default(to_bytes(inner), monkeypatch, tmp_path)
+    assert want[1] == 21 and "blank line inside the data" in want[0]
+    # blank lines before a last row cut short are inside the data too
+    want = assert_same_as_default(to_bytes(inner)[:-20], monkeypatch)
+    assert want[1] == 21 and "blank line" in want[0]
+
+
+def test_blocks_cut_last_row(monkeypatch, tmp_path):
+    data = to_bytes(small_lines())
+    for k in (20, 200):                                      # the last field, or fields, cut short
+        values, first, cut = assert_same_as_default(data[:-k], monkeypatch, tmp_path)
+        assert cut is not None and cut.line == 31 and cut.kept == 29 and values.shape[0] == 29
+        assert cut.size == len(data) - k and data[cut.start - 1: cut.start] == b"\n"
+    # not cut: a last row without a line end but complete, or still as wide as the rows above
+    for k in (1, 2):
+        values, first, cut = assert_same_as_default(data[:-k], monkeypatch, tmp_path)
+        assert cut is None and values.shape[0] == 30
+    # every field there, the last one narrower than in every row above: cut (the rows above are read
+    # again for their widths, or measured as they go by for a stream that cannot be read again)
+    lines = to_lines(make_columns(duration=0.3), fmt=lambda x: f"{x:.6f}")
+    data = to_bytes(lines)[:-3]
+    values, first, cut = assert_same_as_default(data, monkeypatch, tmp_path)
+    assert cut is not None and cut.fields == cut.nf and values.shape[0] == 29
+
+    class Stream(io.RawIOBase):                              # not seekable
+        def __init__(self, b):
+            self.b = io.BytesIO(b)
+
+        def readable(self):
+            return True
+
+        def readinto(self, buf):
+            return self.b.readinto(buf)
+
+    for block in BLOCKS:
+        monkeypatch.setattr(open_csv, "_BLOCK_BYTES", block)
+        assert open_csv._read_table(Stream(data), "s.csv", COLUMNS, "session", allow_cut=True).cut == cut
+    # the same without allow_cut: the cut row is a bad row
+    want = assert_same_as_default(to_bytes(small_lines())[:-200], monkeypatch, allow_cut=False)
+    assert want[1] == 31 and "fields" in want[0]
+
+
+def test_blocks_file_without_any_line_end(monkeypatch, tmp_path):
+    header = ",".join(COLUMNS).encode()
+    msg = assert_same_as_default(header, monkeypatch, tmp_path)[0]
+    assert "no data rows" in msg and "cut short" in msg
+    msg = assert_same_as_default(header[:-3], monkeypatch, tmp_path)[0]     # the header itself cut short
+    assert "missing required column" in msg and "its header: it is cut short" in msg
+    assert "empty" in assert_same_as_default(b"   ", monkeypatch)[0]
+
+
+def test_blocks_quoted_fields(monkeypatch, tmp_path):
+    cols = make_columns(duration=0.3)
+    cols["label"] = np.zeros(30)
+    lines = to_lines(cols, columns=COLUMNS + ("label",))
+    lines[27] = lines[27].rsplit(",", 1)[0] + ',"walk, slow"'     # one quoted row, late in the file
+    set_cell(lines, 5, "thigh_acc_y", '"1.5"')
+    want = assert_same_as_default(to_bytes(lines), monkeypatch, tmp_path)
+    assert want[0][3, 2] == 1.5
+    set_cell(lines, 26, "shank_gyr_x", '"1.5')                      # an open quote runs to the line end
+    want = assert_same_as_default(to_bytes(lines), monkeypatch)
+    assert want[1] == 26 and "fields" in want[0]
+
+
+def test_blocks_bad_number_on_a_late_line(monkeypatch, tmp_path):
+    lines = small_lines()
+    set_cell(lines, 30, "shank_gyr_y", "1.2.3")
+    want = assert_same_as_default(to_bytes(lines, newline="\r"), monkeypatch, tmp_path)
+    assert want[1:] == (30, "shank_gyr_y") and "'1.2.3'" in want[0]
+    set_cell(lines, 30, "shank_gyr_y", "inf")
+    want = assert_same_as_default(to_bytes(lines, newline="\r\n"), monkeypatch, tmp_path)
+    assert want[1:] == (30, "shank_gyr_y") and "infinite" in want[0]
+
+
+def test_blocks_many_chunks_and_rows_shorter_than_estimated(monkeypatch):
+    """Chunks across many blocks; rows much shorter after the first chunk than in it (the preallocated
+    rows fall short and a second array is joined), and the same with a stream of unknown size."""
+    monkeypatch.setattr(open_csv, "_CHUNK_ROWS", 7)
+    cols = make_columns(duration=3.0)
+    lines = to_lines(cols)
+    for i in range(20, len(lines)):
+        lines[i] = ",".join(["1"] * len(COLUMNS))
+    data = to_bytes(lines)
+    ref = _table(data)
+    assert ref[0].shape == (300, len(COLUMNS))
+    np.testing.assert_array_equal(ref[0][:10, 0], cols["time_s"][:10])
+    for block in (64, 1000):
+        monkeypatch.setattr(open_csv, "_BLOCK_BYTES", block)
+        for source in (data, io.BytesIO(data)):
+            got = _table(source)
+            np.testing.assert_array_equal(got[0], ref[0])
+
+
+def test_file_objects_are_read_in_blocks_and_left_at_the_end(monkeypatch):
+    data = to_bytes(to_lines(make_columns(duration=0.3), fmt=lambda x: f"{x:.6f}"))[:-3]
+    sizes = []
+
+    class Recording(io.BytesIO):
+        def read(self, n=-1):
+            sizes.append(n)
+            return super().read(n)
+
+    monkeypatch.setattr(open_csv, "_BLOCK_BYTES", 100)
+    f = Recording(data)
+    table = open_csv._read_table(f, "s.csv", COLUMNS, "session", allow_cut=True)
+    assert table.cut is not None                      # read twice: the widths of the rows above
+    assert sizes and all(0 < n <= 100 for n in sizes)
+    assert f.tell() == len(data)
+    # a text-mode file object: its text is UTF-8 encoded block by block
+    text = "\ufeff" + to_bytes(small_lines()).decode()
+    got = open_csv._read_table(io.StringIO(text), "s.csv", COLUMNS, "session")
+    np.testing.assert_array_equal(got.values, _table(to_bytes(small_lines()))[0])
