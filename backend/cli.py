@@ -97,7 +97,8 @@ def _cmd_align(args: argparse.Namespace) -> int:
     try:
         palette = parse_palette(args.palette)
         results = []
-        for view, path, roll in (("side", args.side_photo, args.side_roll), ("front", args.front_photo, args.front_roll)):
+        for view, path, roll in (("side", args.side_photo, args.side_roll),
+                                 ("front", args.front_photo, args.front_roll)):
             data = Path(path).read_bytes()
             results.append(analyse_photo(data, view, args.leg, name=f"{view} photo {path}", file=Path(path).name,
                                          facing=args.facing if view == "side" else None, roll_deg=roll,
@@ -252,9 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_report_arguments(rp)
     rp.set_defaults(func=_cmd_report)
 
-    from backend.devices.commands import add_device_commands   # record, fake-device (live Xsens devices)
+    from backend.devices.commands import add_device_commands  # record, fake-device (live Xsens devices)
     add_device_commands(sub)
-    from backend.service_commands import add_service_commands   # serve, worker, create-user
+    from backend.service_commands import add_service_commands  # serve, worker, create-user
     add_service_commands(sub)
     return p
 

@@ -413,7 +413,7 @@ def print_table(results: list[ScenarioResult]) -> None:
           "pooled, see the calibration table)")
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be split into steps)
     ap = argparse.ArgumentParser(description="Simulated knee-angle accuracy: genulab vs the qmt/vqf peer")
     ap.add_argument("--only", default=None, help="comma-separated scenario names (default: all); "
                     f"names: {', '.join(BY_NAME)}")
@@ -499,7 +499,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.no_peer:
         print("  (--no-peer: the comparison with the peer was not run)")
     elif any(r.peer_unavailable for r in results):
-        print(f"  peer unavailable, comparison not run: {next(r.peer_unavailable for r in results if r.peer_unavailable)}")
+        reason = next(r.peer_unavailable for r in results if r.peer_unavailable)
+        print(f"  peer unavailable, comparison not run: {reason}")
     if peer_failures:
         print(f"peer failures ({len(peer_failures)}):")
         for line in peer_failures:

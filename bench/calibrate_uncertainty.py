@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     print(f"{len(recs)} training recordings ({', '.join(families)}) in {time.perf_counter() - t0:.0f} s")
     model, cov = band_fit.fit(data)
     print("training coverage (pooled ±2·sd): " + ", ".join(f"{a} {c:.1f} %" for a, c in
-                                                            zip(("flexion", "varus", "rotation"), cov)))
+                                                            zip(("flexion", "varus", "rotation"), cov, strict=True)))
     print("\nEstimatorSettings fields (estimator/analysis.py):")
     for line in band_fit.settings_lines(model):
         print("    " + line)

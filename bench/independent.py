@@ -141,6 +141,7 @@ def run_genulab(rec: records.ValidationRecording, settings) -> tuple:
 
 def run_peer(rec: records.ValidationRecording) -> tuple[dict, float]:
     from peer_qmt import peer_knee_angles
+
     from estimator.angles import knee_rotation
 
     t0 = time.perf_counter()
@@ -242,7 +243,7 @@ def target_checks(outcomes: list[Outcome]) -> list[str]:
         if rr is not None and np.isfinite(rr):
             lines.append(f"{'ok  ' if res <= rr else 'MISS'} {name}: residual {res:.2f}° below RING {rr:.2f}°")
         limits = (2.0, 2.0, 3.0) if o.rec.soft_tissue else (1.0, 1.5, 2.0)
-        for a, lim in zip(ANGLES, limits):
+        for a, lim in zip(ANGLES, limits, strict=True):
             ga, pa = g.get(a, {}), p.get(a, {})
             rm = ga.get("rmse", np.nan)
             lines.append(f"{'ok  ' if rm <= lim else 'MISS'} {name} {a}: RMSE {rm:.2f}° ≤ {lim}°")

@@ -9,14 +9,15 @@ logged-in httpx client (cookies + ``X-CSRF-Token`` like the dashboard).  The ses
 "other"), alternating right/left leg, seed = index, written with ``backend.formats.open_csv.write_session_csv``
 before the clock starts.  Then it polls the patients' session lists until every session is done or failed.
 
-Printed: HTTP status counts (and the number of 5xx), the uploads' own statuses with their 5xx split into
-500 (a fault) and 503 (the service said it was busy, with Retry-After; issue 15.4), sessions stored (sum of the patients' session counts and
-each created session read back), p50/p95/max upload latency (request sent → 201 received), the time from the
-first upload until the last upload answered and until every analysis finished, analyses per minute (wall clock
-over the whole run, and the server's own rate: analyses / (last finished_at − first started_at)), and the mean
-queue wait and run time per analysis from the server's timestamps.  Figures only; no timing is asserted.  Exit
-code 1 (after printing) if any response was a 5xx, an upload was refused, a session is missing or an analysis
-failed or did not finish within ``--timeout`` — those are correctness failures, not speed.
+Printed: HTTP status counts (and the number of 5xx), the uploads' own statuses with their 5xx split into 500 (a
+fault) and 503 (the service said it was busy, with Retry-After; issue 15.4), sessions stored (sum of the
+patients' session counts and each created session read back), p50/p95/max upload latency (request sent → 201
+received), the time from the first upload until the last upload answered and until every analysis finished,
+analyses per minute (wall clock over the whole run, and the server's own rate: analyses / (last finished_at −
+first started_at)), and the mean queue wait and run time per analysis from the server's timestamps. Figures
+only; no timing is asserted. Exit code 1 (after printing) if any response was a 5xx, an upload was refused, a
+session is missing or an analysis failed or did not finish within ``--timeout`` — those are correctness
+failures, not speed.
 
 Run: ``python bench/load.py`` (defaults: 50 uploads, 50 at a time, embedded worker only; a few minutes on
 2 cores), ``python bench/load.py --n 200 --concurrency 200`` for issue 15.4's 200 concurrent uploads (about
@@ -81,7 +82,7 @@ def parse_time(s: str | None) -> datetime | None:
     return datetime.fromisoformat(s) if s else None
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be split into steps)
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=50, help="sessions to upload (default 50)")
     p.add_argument("--concurrency", type=int, default=50, help="uploads in flight at once (default 50)")

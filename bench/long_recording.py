@@ -16,10 +16,10 @@ Per step it prints the wall time and the process' peak RSS (VmHWM of /proc/PID/s
 * *analysis*: the worker's run of the queued analysis, from the upload's answer until the session is done —
   target ≤ 300 B per sample pair over the worker's idle RSS; also the worker's RSS once it is done (memory
   given back after each job);
-* *angles*: ``GET /api/sessions/{id}/angles?max_points=8000`` (the dashboard's decimated curves), then without
-  ``max_points`` (every sample);
+* *angles*: ``GET /api/sessions/{id}/angles?max_points=8000`` (the dashboard's decimated curves);
 * *report*: ``GET /api/sessions/{id}/report.pdf`` twice (cold, warm) — target ≤ 5 s and ≤ 400 MB for the whole
-  process — and the server's RSS after it.
+  process — and the server's RSS after it;
+* *angles* again without ``max_points`` (every sample, the API's default for other clients).
 
 Figures only; nothing is asserted (exit 1 only when a request fails).  Run: ``python bench/long_recording.py``
 (about 2 min on 2 cores for 2 h), ``--hours 0.5`` while developing, ``--keep`` to keep the data dir.
@@ -78,6 +78,46 @@ def make_walk(hours: float, path: Path) -> int:
                            for f in ("thigh_acc", "thigh_gyr", "shank_acc", "shank_gyr")})
     write_session_csv(path, rec)
     return rec.n_samples
+
+
+def _wait_until_analysed(client: httpx.Client, sid: int, timeout_s: float) -> dict | None:
+    """The session once its analysis is done; None (after printing why) when it failed or took too long."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout_s:
+        s = client.get(f"/api/sessions/{sid}").json()
+        if s["status"] == "done":
+            return s
+        if s["status"] == "failed":
+            print(f"the analysis failed: {s['analysis']['error_message']}")
+            return None
+        time.sleep(0.5)
+    print(f"the analysis did not finish within {timeout_s:.0f} s")
+    return None
+
+
+def _angles(client: httpx.Client, server_pid: int, sid: int, query: str, what: str) -> None:
+    before = _reset_peak(server_pid)
+    t0 = time.perf_counter()
+    r = client.get(f"/api/sessions/{sid}/angles{query}")
+    t = time.perf_counter() - t0
+    st = _status(server_pid)
+    print(f"angles    {t:6.2f} s ({r.status_code}, {len(r.content) / 1024:.0f} kB) {what}; server "
+          f"peak +{st['VmHWM'] - before:.0f} MB, RSS after {st['VmRSS']:.0f} MB")
+
+
+def _report(client: httpx.Client, server_pid: int, sid: int, label: str) -> bool:
+    before = _reset_peak(server_pid)
+    t0 = time.perf_counter()
+    r = client.get(f"/api/sessions/{sid}/report.pdf")
+    t = time.perf_counter() - t0
+    st = _status(server_pid)
+    ok = t <= REPORT_TARGET_S and st["VmHWM"] <= REPORT_TARGET_MB
+    print(f"report    {t:6.2f} s {label} ({r.status_code}, {len(r.content) / 1024:.0f} kB); server peak "
+          f"{st['VmHWM']:.0f} MB (+{st['VmHWM'] - before:.0f}), RSS after {st['VmRSS']:.0f} MB; targets "
+          f"≤ {REPORT_TARGET_S:.0f} s, ≤ {REPORT_TARGET_MB:.0f} MB for the process: {'within' if ok else 'OVER'}")
+    if r.status_code != 200:
+        print(r.text[:500])
+    return r.status_code == 200
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,18 +190,9 @@ def main(argv: list[str] | None = None) -> int:
               f"over {before_server:.0f}; the file is {size_mb:.0f} MB), RSS after {up['VmRSS']:.0f} MB")
 
         t0 = time.perf_counter()
-        while True:
-            s = client.get(f"/api/sessions/{sid}").json()
-            status = s.get("status") or (s.get("analysis") or {}).get("status")
-            if status in ("done", "failed"):
-                break
-            if time.perf_counter() - t0 > 1800:
-                print("the analysis did not finish within 30 min")
-                return 1
-            time.sleep(0.5)
+        s = _wait_until_analysed(client, sid, timeout_s=1800.0)
         t_analysis = time.perf_counter() - t0
-        if status != "done":
-            print(f"the analysis failed: {s}")
+        if s is None:
             return 1
         wk = _status(worker.proc.pid)
         time.sleep(2.0)                    # the job's end (staging swept, memory given back) follows "done"
@@ -174,28 +205,13 @@ def main(argv: list[str] | None = None) -> int:
               f"≤ {ANALYSIS_TARGET_B_PER_PAIR:.0f}: {'within' if per_pair <= ANALYSIS_TARGET_B_PER_PAIR else 'OVER'}); "
               f"worker RSS after the job {wk['VmRSS']:.0f} MB")
 
-        for query, what in (("?max_points=8000", "as the dashboard asks (frontend/js/plots.js MAX_POINTS)"),
-                            ("", "every sample (the API's default)")):
-            before_server = _reset_peak(server.proc.pid)
-            t0 = time.perf_counter()
-            ra = client.get(f"/api/sessions/{sid}/angles{query}")
-            t_angles = time.perf_counter() - t0
-            an = _status(server.proc.pid)
-            print(f"angles    {t_angles:6.2f} s ({ra.status_code}, {len(ra.content) / 1024:.0f} kB) {what}; server "
-                  f"peak +{an['VmHWM'] - before_server:.0f} MB, RSS after {an['VmRSS']:.0f} MB")
+        _angles(client, server.proc.pid, sid, "?max_points=8000",
+                "as the dashboard asks (frontend/js/plots.js MAX_POINTS)")
         for label in ("cold", "warm"):
-            before_server = _reset_peak(server.proc.pid)
-            t0 = time.perf_counter()
-            rr = client.get(f"/api/sessions/{sid}/report.pdf")
-            t_report = time.perf_counter() - t0
-            st = _status(server.proc.pid)
-            ok = t_report <= REPORT_TARGET_S and st["VmHWM"] <= REPORT_TARGET_MB
-            print(f"report    {t_report:6.2f} s {label} ({rr.status_code}, {len(rr.content) / 1024:.0f} kB); server "
-                  f"peak {st['VmHWM']:.0f} MB (+{st['VmHWM'] - before_server:.0f}), RSS after {st['VmRSS']:.0f} MB; "
-                  f"targets ≤ {REPORT_TARGET_S:.0f} s, ≤ {REPORT_TARGET_MB:.0f} MB: {'within' if ok else 'OVER'}")
-            if rr.status_code != 200:
-                print(rr.text[:500])
+            if not _report(client, server.proc.pid, sid, label):
                 return 1
+        _angles(client, server.proc.pid, sid, "", "every sample (the API's default; after the reports, as it leaves "
+                "RSS high)")
         print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
         return 0
     finally:

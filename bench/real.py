@@ -437,9 +437,11 @@ def main(argv: list[str] | None = None) -> int:
             if name == "peer" and "info" in r:
                 i = r["info"]
                 if "j2_shank_sensor" in i:
-                    print(f"           peer: j1 {np.round(i['j1_thigh_sensor'], 3)}, j2 {np.round(i['j2_shank_sensor'], 3)}"
+                    print(f"           peer: j1 {np.round(i['j1_thigh_sensor'], 3)}, "
+                          f"j2 {np.round(i['j2_shank_sensor'], 3)}"
                           f" (Olsson on every {i.get('olsson_decimation')}th sample), standing window "
-                          f"{i.get('standing_window_s')}, heading rating {i.get('heading_rating_mean', float('nan')):.2f}, "
+                          f"{i.get('standing_window_s')}, "
+                          f"heading rating {i.get('heading_rating_mean', float('nan')):.2f}, "
                           + ", ".join(f"{k} {v:.1f}s" for k, v in i["timings_s"].items()))
         summary.append(row)
 

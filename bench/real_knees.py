@@ -51,9 +51,9 @@ import os
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -61,6 +61,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from accuracy import run_peer  # noqa: E402 - the same peer call (and failure handling) as the accuracy bench
+
 from estimator.recording import Recording, units_problem  # noqa: E402
 
 REALDATA = Path("data") / "realdata"
@@ -395,7 +396,8 @@ def run_case(case: Case, root: Path, with_peer: bool, lowpass_hz: float) -> dict
             rms_v, mean_v = agreement(kin.varus_deg, po["varus_deg"])
             rms_r, mean_r = agreement(kin.internal_rotation_deg, po["internal_rotation_deg"])
             print(f"  agreement, not accuracy (no reference): genulab − peer flexion RMS {rms_f:.1f}° after "
-                  f"removing the mean difference {mean_f:+.1f}°  (for information: varus {rms_v:.1f}° [{mean_v:+.1f}°], "
+                  f"removing the mean difference {mean_f:+.1f}°  "
+                  f"(for information: varus {rms_v:.1f}° [{mean_v:+.1f}°], "
                   f"rotation {rms_r:.1f}° [{mean_r:+.1f}°])")
             row.update(peer_flex=ppf, agree_flex=rms_f, peer_time_s=p["time_s"])
     print(f"  verdict: {_verdict_text(ok, reasons, cautions)}")

@@ -10,7 +10,8 @@ template (Jinja2) and PDF (WeasyPrint) — is made ``--repeats`` times:
 * *warm*: the following ones (best and median) — every later report of a running service.
 
 The split into figures, template and PDF is printed for the warm runs, and the CPU time of the process
-(on a machine shared with other work the wall time includes waiting for a core; the load average is printed).  Figures only; nothing is asserted.
+(on a machine shared with other work the wall time includes waiting for a core; the load average is printed).
+Figures only; nothing is asserted.
 
 Run: ``python bench/report.py`` (about 30 s on 2 cores), ``--repeats 5``, ``--out DIR`` to keep the PDFs.
 
@@ -87,11 +88,11 @@ def _peak_mb() -> float:
 
 
 def run_long(args, out_dir: Path, tmp: Path) -> None:
+    import numpy as np
+
     from backend.formats.open_csv import write_session_csv
     from backend.report.cli import build_file_report
     from backend.services import cycles as cycles_module
-    import numpy as np
-
     from estimator.recording import Recording
     from estimator.simulate import simulate
 
@@ -156,7 +157,8 @@ def run_long(args, out_dir: Path, tmp: Path) -> None:
               f"over before); RSS after, memory given back {rep['rss_after_mb']:.0f} MB")
     warm = [rep["s"] for rep in r["reports"][1:]]
     peak = max(rep["peak_mb"] for rep in r["reports"])
-    print(f"  warm median {statistics.median(warm):.2f} s — {'within' if statistics.median(warm) <= LONG_TARGET_S else 'OVER'} "
+    median = statistics.median(warm)
+    print(f"  warm median {median:.2f} s — {'within' if median <= LONG_TARGET_S else 'OVER'} "
           f"{LONG_TARGET_S:.0f} s; peak RSS {peak:.0f} MB — {'within' if peak <= LONG_TARGET_MB else 'OVER'} "
           f"{LONG_TARGET_MB:.0f} MB (the whole process, imports included)")
     print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -164,12 +166,11 @@ def run_long(args, out_dir: Path, tmp: Path) -> None:
 
 def render_child(pickled: Path, repeats: int, out_dir: Path | None) -> None:
     """In a fresh process: load the input, make the report ``repeats`` times; one JSON line of figures."""
+    import matplotlib  # noqa: F401  (imported before the baseline, as in a running service)
+    import weasyprint  # noqa: F401
     from pypdf import PdfReader
 
     from backend.report import render
-
-    import matplotlib  # noqa: F401  (imported before the baseline, as in a running service)
-    import weasyprint  # noqa: F401
 
     imports_mb = _rss_mb()
     with open(pickled, "rb") as fh:
@@ -180,7 +181,7 @@ def render_child(pickled: Path, repeats: int, out_dir: Path | None) -> None:
         release = getattr(render, "release_memory", None)  # absent before issue 15.6
     input_mb = sum(v.nbytes for v in inp.angles.values()) / 2**20
     out = {"imports_mb": imports_mb, "rss_before_mb": _rss_mb(), "input_mb": input_mb, "reports": []}
-    for k in range(repeats):
+    for _ in range(repeats):
         cpu0, t0 = time.process_time(), time.perf_counter()
         pdf = render.render_report(inp)
         s, cpu = time.perf_counter() - t0, time.process_time() - cpu0
@@ -202,10 +203,11 @@ def run(args, out_dir: Path) -> None:
     from backend.report.cli import build_file_report
     from estimator.simulate import simulate
 
-    print(f"report bench: {args.duration:.0f} s sessions at 120 Hz, {args.repeats} reports each; target < {TARGET_S:.0f} s")
+    print(f"report bench: {args.duration:.0f} s sessions at 120 Hz, {args.repeats} reports each; "
+          f"target < {TARGET_S:.0f} s")
     load = os.getloadavg()[0]
-    print(f"load average {load:.1f} on {os.cpu_count()} cores" + ("  (a shared machine: the wall times include waiting "
-                                                                  "for a core; CPU time is printed too)" if load > 1.5 else ""))
+    shared = "  (a shared machine: the wall times include waiting for a core; CPU time is printed too)"
+    print(f"load average {load:.1f} on {os.cpu_count()} cores" + (shared if load > 1.5 else ""))
     first = True
     for task, sim_task in (("lunge", "lunge"), ("gait", "gait")):
         sim = simulate(sim_task, side="right", noise="mtw", seed=1, duration_s=args.duration)
@@ -216,7 +218,7 @@ def run(args, out_dir: Path) -> None:
                                       pseudonym="P-BENCH", note="Bench note.")
         t_analysis = time.perf_counter() - t0
         times, cpu, parts = [], [], []
-        for k in range(args.repeats):
+        for _ in range(args.repeats):
             from backend.report import render
 
             cpu0 = time.process_time()

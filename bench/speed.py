@@ -155,7 +155,8 @@ def child_genulab(data: str, repeats: int, trace: bool) -> dict:
     _phase(out, "cold", cold)
     _phase(out, "timed", timed)
     if trace:
-        out["tracemalloc_peak_mib"] = _phase(out, "tracemalloc", lambda: _traced_peak_mib(lambda: analyze(rec, side=side)))
+        out["tracemalloc_peak_mib"] = _phase(out, "tracemalloc",
+                                             lambda: _traced_peak_mib(lambda: analyze(rec, side=side)))
     return out
 
 
@@ -184,7 +185,8 @@ def child_peer(data: str, repeats: int, trace: bool) -> dict:
     _phase(out, "timed", timed)
     if trace:
         out["tracemalloc_peak_mib"] = _phase(
-            out, "tracemalloc", lambda: _traced_peak_mib(lambda: peer_knee_angles(rec, side, standing_window_s=standing)))
+            out, "tracemalloc",
+            lambda: _traced_peak_mib(lambda: peer_knee_angles(rec, side, standing_window_s=standing)))
     return out
 
 
@@ -330,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
         results["ratio"] = ratio
 
     if args.json_path:
-        doc = {"duration_s": duration_s, "n_samples": n_samples, "simulate_s": session["simulate_s"], "rate_hz": RATE_HZ, "seed": SEED,
+        doc = {"duration_s": duration_s, "n_samples": n_samples, "simulate_s": session["simulate_s"],
+               "rate_hz": RATE_HZ, "seed": SEED,
                "cpu_count": os.cpu_count(), "load_average": os.getloadavg(), **results}
         Path(args.json_path).write_text(json.dumps(doc, indent=1))
         print(f"figures written to {args.json_path}")

@@ -33,8 +33,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.frontend.helpers import (CHROMIUM_ARGS, PLOTS, VIEWPORT, PageWatch, chromium_executable,  # noqa: E402
-                                    login, lunge_file, start_service, wait_page)
+from tests.frontend.helpers import (  # noqa: E402
+    CHROMIUM_ARGS,
+    PLOTS,
+    VIEWPORT,
+    PageWatch,
+    chromium_executable,
+    login,
+    lunge_file,
+    start_service,
+    wait_page,
+)
 
 TARGET_S = 3.0
 DURATION_S = 60.0

@@ -21,8 +21,8 @@ motion — are exactly those of the default calibration, re-expressed in the pat
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
@@ -31,8 +31,14 @@ from estimator import quaternion as qt
 from estimator.alignment import PhotoAlignment, segment_frames
 from estimator.angles import knee_angles
 from estimator.calibration import segment_frame_with_fallback
-from estimator.conditioning import (QuietWindow, angular_acceleration, find_standing_window, lowpass, moving_average,
-                                   vibration)
+from estimator.conditioning import (
+    QuietWindow,
+    angular_acceleration,
+    find_standing_window,
+    lowpass,
+    moving_average,
+    vibration,
+)
 from estimator.joint_axis import JointModel, identify_joint, joint_center_acceleration, relative_sign_errors
 from estimator.placement import sensor_order
 from estimator.recording import GRAVITY, Recording, check_plausible

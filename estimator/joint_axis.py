@@ -32,9 +32,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.optimize import least_squares
-import numba
 
 from estimator.smoother import _nb_normalize, _nb_qmul
 
@@ -76,13 +76,13 @@ class JointModel:
     excitation_shank: float
     n_samples: int
 
-    def with_shank_flipped(self) -> "JointModel":
+    def with_shank_flipped(self) -> JointModel:
         """The other relative sign: the shank axis reversed, the thigh axis kept."""
         return JointModel(self.axis_thigh, -self.axis_shank, self.center_thigh, self.center_shank,
                           self.gyro_residual_rms, self.acc_residual_rms, self.excitation_thigh,
                           self.excitation_shank, self.n_samples)
 
-    def flipped(self) -> "JointModel":
+    def flipped(self) -> JointModel:
         """The same hinge with the axis sign reversed in both frames."""
         return JointModel(-self.axis_thigh, -self.axis_shank, self.center_thigh, self.center_shank,
                           self.gyro_residual_rms, self.acc_residual_rms, self.excitation_thigh,

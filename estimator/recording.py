@@ -9,7 +9,7 @@ plausible.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
@@ -61,7 +61,7 @@ class Recording:
             if not isinstance(self.recorded_at, datetime) or self.recorded_at.utcoffset() is None:
                 raise RecordingError(f"{self.source}: recorded_at must be a timezone-aware datetime, "
                                      f"not {self.recorded_at!r}")
-            object.__setattr__(self, "recorded_at", self.recorded_at.astimezone(timezone.utc))
+            object.__setattr__(self, "recorded_at", self.recorded_at.astimezone(UTC))
         n = np.asarray(self.time_s).shape[0] if np.ndim(self.time_s) == 1 else -1
         if n < 0:
             raise RecordingError(f"{self.source}: time must be a 1-D array")

@@ -8,10 +8,10 @@ Lunges and squats (:func:`segment_repetitions`)
     5th percentile of flexion; the session amplitude A = 95th percentile − baseline.  Samples above
     ``baseline + max(3°, 0.08·A)`` form excursions (gaps < 0.15 s bridged, blips < 0.3 s dropped).  An
     excursion holding several prominent flexion peaks (prominence ≥ half its height and ≥ 0.4·A:
-    continuous squats without a pause) is split at the deepest point between them.  Each repetition runs from the last sample at ≤ baseline + 1° before
-    it (the start of the movement) to the first such sample after it.  A repetition whose peak excursion
-    is below 60 % of the session's median peak is *incomplete* (an aborted repetition): listed, flagged,
-    and left out of the statistics.
+    continuous squats without a pause) is split at the deepest point between them.  Each repetition runs from
+    the last sample at ≤ baseline + 1° before it (the start of the movement) to the first such sample after
+    it.  A repetition whose peak excursion is below 60 % of the session's median peak is *incomplete* (an
+    aborted repetition): listed, flagged, and left out of the statistics.
 
 Gait (:func:`gait_events`, :func:`segment_strides`)
     Events from the shank's sagittal angular rate (about the segment's +Z, the flexion axis; positive when
@@ -34,8 +34,8 @@ to quantify the effects of chiropractic manipulation on gait symmetry. J Manipul
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import Iterable, Sequence
 
 import numpy as np
 from scipy.signal import butter, filtfilt, find_peaks
@@ -80,7 +80,7 @@ class Cycle:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Cycle":
+    def from_dict(cls, d: dict) -> Cycle:
         return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
 
 
@@ -96,7 +96,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     m = np.concatenate([[False], mask.astype(bool), [False]])
     d = np.diff(m.astype(int))
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
-    return list(zip(starts.tolist(), ends.tolist()))
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
 # ---- lunges and squats -------------------------------------------------------------------------------------
@@ -136,7 +136,7 @@ def segment_repetitions(time_s: np.ndarray, flexion_deg: np.ndarray, *, min_ampl
         # prominent relative to the excursion and to the session (a lunge's step-out bumps are not peaks)
         prominence = max(0.5 * height, 0.4 * amp, min_amplitude_deg)
         peaks, _ = find_peaks(seg, prominence=prominence, distance=max(1, int(0.5 * rate)))
-        cuts = [a + int(p0 + np.argmin(seg[p0:p1 + 1])) for p0, p1 in zip(peaks[:-1], peaks[1:])]
+        cuts = [a + int(p0 + np.argmin(seg[p0:p1 + 1])) for p0, p1 in zip(peaks[:-1], peaks[1:], strict=True)]
         bounds = [a] + cuts + [b]
         pieces.extend((bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1))
     if not pieces:
@@ -162,7 +162,7 @@ def segment_repetitions(time_s: np.ndarray, flexion_deg: np.ndarray, *, min_ampl
     peaks = np.array([float(f[s:e + 1].max()) - base for s, e in reps])
     typical = float(np.median(peaks))
     out = []
-    for i, ((s, e), pk) in enumerate(zip(reps, peaks)):
+    for i, ((s, e), pk) in enumerate(zip(reps, peaks, strict=True)):
         complete = pk >= incomplete_fraction * typical
         note = "" if complete else (f"incomplete: peak flexion {pk + base:.0f}° is below "
                                     f"{100 * incomplete_fraction:.0f}% of the typical {typical + base:.0f}°")
@@ -294,7 +294,7 @@ def flag_outlier_cycles(time_s: np.ndarray, flexion_deg: np.ndarray, flexion_sd_
             centre = float(np.median(values))
             spread = 1.4826 * float(np.median(np.abs(values - centre)))
             limit = max(OUTLIER_Z * spread, floor)
-            for c, v in zip(complete, values):
+            for c, v in zip(complete, values, strict=True):
                 if abs(v - centre) > limit and c.number not in reasons:
                     reasons[c.number] = (
                         f"its peak flexion of {v:.0f}° is far from the typical {centre:.0f}° of these cycles"

@@ -40,8 +40,8 @@ Truncation errors are O(h⁴) with h = 1/(10·rate): ≲ 1e-8 rad/s and m/s² fo
 from __future__ import annotations
 
 import operator
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -205,7 +205,7 @@ class _Keys:
     """
 
     def __init__(self, knots: list[tuple[float, float]]):
-        kt, kv = (np.array(a, dtype=float) for a in zip(*sorted(knots, key=lambda k: k[0])))
+        kt, kv = (np.array(a, dtype=float) for a in zip(*sorted(knots, key=lambda k: k[0]), strict=True))
         if kt.size == 1:
             kt, kv = np.array([kt[0], kt[0] + 1.0]), np.array([kv[0], kv[0]])
         if np.any(np.diff(kt) <= 0):
@@ -371,7 +371,8 @@ def _lunge_knots(ks, t0, p, aborted, frac):
     d = _DEG
     ks.add("knee", (t0, 0.0), (t0 + 0.45 * Ts, p["knee_swing"] * d), (t1, p["knee_land"] * d), (t2, knee * d),
            (t3, knee * d), (t4, p["knee_land"] * d), (t4 + 0.45 * Tb, p["knee_swing"] * d), (t5, 0.0))
-    ks.add("hip", (t0, 0.0), (t0 + 0.55 * Ts, p["hip_swing"] * d), (t1, p["hip_land"] * d), (t2, hip * d), (t3, hip * d),
+    ks.add("hip", (t0, 0.0), (t0 + 0.55 * Ts, p["hip_swing"] * d), (t1, p["hip_land"] * d), (t2, hip * d),
+           (t3, hip * d),
            (t4, p["hip_land"] * d), (t4 + 0.5 * Tb, 0.7 * p["hip_land"] * d), (t5, 0.0))
     ks.add("ax", (t0, 0.0), (t1, p["step"]), (t4, p["step"]), (t5, 0.0))
     ks.add("ay", (t0, 0.0), (t0 + 0.5 * Ts, p["lift"]), (t1, 0.0), (t4, 0.0), (t4 + 0.5 * Tb, 0.8 * p["lift"]),
@@ -511,9 +512,10 @@ class _Walk:
         period = rng.uniform(1.05, 1.15)                  # s per stride
         n = int(duration_s / period) + 6
         tk = (np.arange(n) - 2) * period
-        self.freq = _Keys(list(zip(tk, (1.0 / period) * np.clip(1 + 0.03 * rng.standard_normal(n), 0.92, 1.08))))
-        self.knee_amp = _Keys(list(zip(tk, np.clip(1 + 0.03 * rng.standard_normal(n), 0.92, 1.08))))
-        self.hip_amp = _Keys(list(zip(tk, np.clip(1 + 0.03 * rng.standard_normal(n), 0.92, 1.08))))
+        self.freq = _Keys(list(zip(tk, (1.0 / period) * np.clip(1 + 0.03 * rng.standard_normal(n), 0.92, 1.08),
+                                   strict=True)))
+        self.knee_amp = _Keys(list(zip(tk, np.clip(1 + 0.03 * rng.standard_normal(n), 0.92, 1.08), strict=True)))
+        self.hip_amp = _Keys(list(zip(tk, np.clip(1 + 0.03 * rng.standard_normal(n), 0.92, 1.08), strict=True)))
         self.knee_scale = rng.uniform(0.9, 1.1)
         self.hip_scale = rng.uniform(0.9, 1.1)
         self.hip_offset = rng.uniform(-3.0, 3.0) * _DEG
@@ -797,7 +799,8 @@ def _kinematics(plan: _Plan, body, mounts, soft, side, t_out: np.ndarray, h: flo
         knee = anchor + qt.rotate(q_w_shank, np.array([0.0, body["L_shank"], 0.0]))
     activity = plan.activity(tt) if soft is not None else None
 
-    out = dict(flex=knee_flex[:, 2], varus=varus[:, 2], rot=rot[:, 2], q_w_thigh=q_w_thigh[:, 2], q_w_shank=q_w_shank[:, 2])
+    out = dict(flex=knee_flex[:, 2], varus=varus[:, 2], rot=rot[:, 2], q_w_thigh=q_w_thigh[:, 2],
+               q_w_shank=q_w_shank[:, 2])
     if extra is not None and body["secondary"] == "screw_home":
         out["coupled_varus"], out["coupled_rot"] = extra_varus[:, 2], extra_rot[:, 2]
     for seg, q_w_seg in (("thigh", q_w_thigh), ("shank", q_w_shank)):
@@ -989,7 +992,8 @@ def simulate(task: str, *, side: str = "right", noise: str = "mtw", mount: str =
     truth = Truth(
         # "+ 0.0" turns the −0.0 of (0 · negative coefficient) into 0.0 for tidy CSVs
         time_s=t_out, flexion_deg=np.degrees(sig["flex"]) + 0.0, varus_deg=np.degrees(sig["varus"]) + 0.0,
-        internal_rotation_deg=np.degrees(sig["rot"]) + 0.0, q_world_thigh=sig["q_w_thigh"], q_world_shank=sig["q_w_shank"],
+        internal_rotation_deg=np.degrees(sig["rot"]) + 0.0, q_world_thigh=sig["q_w_thigh"],
+        q_world_shank=sig["q_w_shank"],
         q_world_thigh_sensor=sig["q_ws_thigh"], q_world_shank_sensor=sig["q_ws_shank"],
         q_thigh_sensor_nominal=mounts["thigh"]["q"].copy(), q_shank_sensor_nominal=mounts["shank"]["q"].copy(),
         joint_axis_thigh_sensor=ax_t, joint_axis_shank_sensor=ax_s,

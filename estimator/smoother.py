@@ -621,7 +621,8 @@ def smooth(inp: SmootherInputs, segment_nodes: int = SEGMENT_NODES) -> SmootherR
         float(inp.dt), f64(inp.increment_thigh), f64(inp.increment_shank), f64(inp.grav_thigh), f64(inp.grav_shank),
         f64(inp.jca_thigh), f64(inp.jca_shank), f64(inp.axis_thigh), f64(inp.axis_shank),
         f64(inp.sigma_grav_thigh), f64(inp.sigma_grav_shank), f64(inp.sigma_jca), f64(inp.sigma_axis),
-        f64(inp.angle_noise_thigh), f64(inp.angle_noise_shank), float(inp.bias_walk), f64(inp.q0_thigh), f64(inp.q0_shank),
+        f64(inp.angle_noise_thigh), f64(inp.angle_noise_shank), float(inp.bias_walk), f64(inp.q0_thigh),
+        f64(inp.q0_shank),
         f64(inp.b0_thigh), f64(inp.b0_shank), f64(inp.p0), int(segment_nodes))
     return SmootherResult(smoothed[:, 0:4], smoothed[:, 4:8], smoothed[:, 8:11], smoothed[:, 11:14], cov_rel)
 

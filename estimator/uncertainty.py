@@ -15,7 +15,6 @@ from estimator import quaternion as qt
 from estimator.angles import knee_angles_jacobian
 from estimator.smoother import SmootherResult
 
-
 # What the ±2·sd band is, in one plain sentence for the dashboard and the report (served by the API with
 # the angles, so that both say the same).  The figures are bench/independent.py's pooled ±2·sd coverage per
 # family and angle (genulab-sim 98.8/99.9/98.5 %, ring 87.5/97.1/94.0 %, both fitted on; independent, held

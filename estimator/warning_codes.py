@@ -46,7 +46,7 @@ class AnalysisWarning:
         return {"code": self.code, "text": self.text}
 
     @classmethod
-    def from_dict(cls, value: "dict | str") -> "AnalysisWarning":
+    def from_dict(cls, value: dict | str) -> AnalysisWarning:
         """From :meth:`to_dict`'s output; a bare string (a note from before codes existed) becomes a note."""
         if isinstance(value, str):
             return cls("note", value)

@@ -8,12 +8,12 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import OperationalError, TimeoutError as PoolTimeout
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 
 from backend.api.ratelimit import LoginLimiter
+from backend.api.routers import audit, auth, cycles, live, patients, photos, recordings, report, sessions, warning_kinds
 from backend.api.strict_input import StrictJsonBodies, validation_reply
-from backend.api.routers import (audit, auth, cycles, live, patients, photos, recordings, report, sessions,
-                                 warning_kinds)
 from backend.db.engine import overload_reason, session_factory
 from backend.settings import Settings
 

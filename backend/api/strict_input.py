@@ -19,7 +19,8 @@ import email.message
 import json
 import math
 import unicodedata
-from typing import Annotated, Any, Iterable
+from collections.abc import Iterable
+from typing import Annotated, Any
 
 from pydantic import AfterValidator
 

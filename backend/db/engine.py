@@ -18,7 +18,8 @@ import fcntl
 from functools import lru_cache
 from pathlib import Path
 
-from sqlalchemy import create_engine, event, exc as sa_exc, text
+from sqlalchemy import create_engine, event, text
+from sqlalchemy import exc as sa_exc
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -56,7 +57,8 @@ def engine_for(url: str, role: str = "setup", pool: tuple[int, int, float] = DEF
     return make_engine(url, *pool)
 
 
-def session_factory(url: str, role: str = "setup", pool: tuple[int, int, float] = DEFAULT_POOL) -> sessionmaker[Session]:
+def session_factory(url: str, role: str = "setup",
+                    pool: tuple[int, int, float] = DEFAULT_POOL) -> sessionmaker[Session]:
     return sessionmaker(bind=engine_for(url, role, pool), expire_on_commit=False)
 
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 from datetime import datetime, timezone
 
 from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text
-from sqlalchemy.types import TypeDecorator
 from sqlalchemy.orm import DeclarativeBase, Mapped, deferred, mapped_column, relationship
+from sqlalchemy.types import TypeDecorator
 
 ROLES = ("clinician", "admin")
 SIDES = ("right", "left")
@@ -117,7 +117,7 @@ class RecordingSession(Base):
     deleted_by: Mapped[int | None] = mapped_column(ForeignKey("user_account.id"))
     current_analysis_id: Mapped[int | None] = mapped_column(
         ForeignKey("analysis.id", use_alter=True, name="fk_session_current_analysis"))
-    files: Mapped[list["UploadFile"]] = relationship(order_by="UploadFile.position", lazy="selectin")
+    files: Mapped[list[UploadFile]] = relationship(order_by="UploadFile.position", lazy="selectin")
 
 
 class UploadFile(Base):

@@ -33,8 +33,8 @@ Uncertain parts are isolated in functions whose names end in ``_guess`` / say so
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 

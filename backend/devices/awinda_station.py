@@ -20,16 +20,26 @@ What is known and what is not (§6, §13 of the protocol reference) decides how 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from backend.devices import awinda as aw
 from backend.devices import mtdata2 as md
 from backend.devices.mti import DeviceInfo
 from backend.devices.serial_link import DeviceReplyError, LinkError, LinkTimeout, XbusLink, wants_flow_control
-from backend.devices.xbus import (MID, Configuration, Message, XbusError, decode_configuration, decode_device_id,
-                                  decode_firmware_rev, decode_output_configuration, decode_product_code,
-                                  encode_output_configuration, format_device_id)
+from backend.devices.xbus import (
+    MID,
+    Configuration,
+    Message,
+    XbusError,
+    decode_configuration,
+    decode_device_id,
+    decode_firmware_rev,
+    decode_output_configuration,
+    decode_product_code,
+    encode_output_configuration,
+    format_device_id,
+)
 
 RADIO_CHANNELS = range(11, 26)          # IEEE 802.15.4 channels XDA accepts (§6.1)
 DEFAULT_RADIO_CHANNEL = 19              # the XDA MTw example's channel

@@ -55,9 +55,20 @@ import numpy as np
 
 from backend.devices import awinda as aw
 from backend.devices import mtdata2 as md
-from backend.devices.xbus import (BID_MASTER, MID, Configuration, DeviceConfiguration, Message, XbusError,
-                                  XbusParser, decode_output_configuration, encode_configuration, encode_frame,
-                                  encode_output_configuration, period_for_rate_guess)
+from backend.devices.xbus import (
+    BID_MASTER,
+    MID,
+    Configuration,
+    DeviceConfiguration,
+    Message,
+    XbusError,
+    XbusParser,
+    decode_output_configuration,
+    encode_configuration,
+    encode_frame,
+    encode_output_configuration,
+    period_for_rate_guess,
+)
 from estimator.recording import Recording
 
 EVERY_PACKET = 0xFFFF
@@ -497,7 +508,7 @@ class FakeAwindaStation(FakeXbusDevice):
             self._snaps[seg] = snaps
             self._frames[seg] = aw.encode_data_messages(self.bus_ids[seg], snaps, rssi=rssi)
 
-    def handle(self, msg: Message, wall: float) -> None:
+    def handle(self, msg: Message, wall: float) -> None:  # noqa: C901 (issue 16: to be split into steps)
         mid = msg.mid
         if mid == MID.GOTO_CONFIG:
             self.measuring = False
@@ -642,7 +653,7 @@ class FakeRig:
     def mti_pair(cls, recording: Recording, *, speed: float = 1.0, loss: float = 0.0, corrupt: float = 0.0,
                  unplug_after: float | None = None, fail: dict[int, int] | None = None, seed: int = 0,
                  baudrate: int = 115200, thigh_id: int = DEFAULT_THIGH_MTI_ID, shank_id: int = DEFAULT_SHANK_MTI_ID,
-                 segments: tuple[str, ...] = ("thigh", "shank")) -> "FakeRig":
+                 segments: tuple[str, ...] = ("thigh", "shank")) -> FakeRig:
         world = World(speed)
         session = Session(recording)
         ids = {"thigh": thigh_id, "shank": shank_id}
@@ -660,7 +671,7 @@ class FakeRig:
                unplug_after: float | None = None, fail: dict[int, int] | None = None, seed: int = 0,
                baudrate: int = 115200, station_id: int = DEFAULT_STATION_ID,
                thigh_id: int = DEFAULT_THIGH_MTW_ID, shank_id: int = DEFAULT_SHANK_MTW_ID,
-               first_frame: int = 0x00012345) -> "FakeRig":
+               first_frame: int = 0x00012345) -> FakeRig:
         world = World(speed)
         dev = FakeAwindaStation(Session(recording), world=world, device_id=station_id,
                                 mtw_ids={"thigh": thigh_id, "shank": shank_id}, first_frame=first_frame,
@@ -668,7 +679,7 @@ class FakeRig:
                                 fail=fail, seed=seed)
         return cls({"station": dev}, world)
 
-    def start(self) -> "FakeRig":
+    def start(self) -> FakeRig:
         self._thread = threading.Thread(target=self._run, name="genulab-fake-device", daemon=True)
         self._thread.start()
         return self
@@ -680,7 +691,7 @@ class FakeRig:
         for d in self.devices.values():
             d.close()
 
-    def __enter__(self) -> "FakeRig":
+    def __enter__(self) -> FakeRig:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -315,7 +316,8 @@ def _decode_sat_info(data: bytes, where: int) -> dict:
     itow, nsv, r1, r2, r3 = struct.unpack_from(">IBBBB", data, 0)
     if len(data) != 8 + 4 * nsv:
         raise MTData2Error(f"GnssSatInfo for {nsv} satellites has {8 + 4 * nsv} bytes, not {len(data)}", where)
-    sats = tuple(dict(zip(("gnss_id", "sv_id", "cno", "flags"), struct.unpack_from(">BBBB", data, 8 + 4 * k)))
+    sats = tuple(dict(zip(("gnss_id", "sv_id", "cno", "flags"), struct.unpack_from(">BBBB", data, 8 + 4 * k),
+                          strict=True))
                  for k in range(nsv))
     return {"itow": itow, "numsvs": nsv, "res1": r1, "res2": r2, "res3": r3, "satellites": sats}
 
@@ -350,7 +352,7 @@ def decode_value(xdi: int, data: bytes, where: int = 0) -> Any:
     if len(data) != size:
         raise MTData2Error(f"{t.name} has {size} data bytes, this packet {len(data)}", where)
     vals = struct.unpack(fmt, data)
-    return vals[0] if names == ("value",) else dict(zip(names, vals))
+    return vals[0] if names == ("value",) else dict(zip(names, vals, strict=True))
 
 
 def encode_value(xdi: int, value: Any) -> bytes:

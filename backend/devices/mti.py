@@ -26,9 +26,19 @@ from dataclasses import dataclass, field
 
 from backend.devices import mtdata2 as md
 from backend.devices.serial_link import DeviceReplyError, LinkError, XbusLink
-from backend.devices.xbus import (MID, Message, decode_configuration, decode_device_id, decode_error,
-                                  decode_firmware_rev, decode_output_configuration, decode_product_code,
-                                  encode_output_configuration, format_device_id, XbusError)
+from backend.devices.xbus import (
+    MID,
+    Message,
+    XbusError,
+    decode_configuration,
+    decode_device_id,
+    decode_error,
+    decode_firmware_rev,
+    decode_output_configuration,
+    decode_product_code,
+    encode_output_configuration,
+    format_device_id,
+)
 
 EVERY_PACKET = 0xFFFF               # output frequency "max / every packet" (§3.2)
 STF_HZ = 10_000                     # SampleTimeFine ticks per second (§5.3, §7)

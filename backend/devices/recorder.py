@@ -292,7 +292,7 @@ class _Source:
             self.raw = open(self.raw_path, "wb" if overwrite else "xb")
             self.link.set_raw_sink(self.raw.write)
 
-    def consume(self, msgs: list[Message], arrival: float, rec: "Recorder") -> None:
+    def consume(self, msgs: list[Message], arrival: float, rec: Recorder) -> None:
         raise NotImplementedError
 
     def stop_device(self) -> None:
@@ -305,7 +305,7 @@ class _MtiSource(_Source):
         self.mti = mti
         self.track = track
 
-    def consume(self, msgs: list[Message], arrival: float, rec: "Recorder") -> None:
+    def consume(self, msgs: list[Message], arrival: float, rec: Recorder) -> None:
         for s in self.mti.samples_from(msgs):
             self.track.add(s, arrival)
         if self.mti.events.errors:
@@ -328,7 +328,7 @@ class _AwindaSource(_Source):
         self.bad_payloads = 0
         self.indications: list[str] = []
 
-    def consume(self, msgs: list[Message], arrival: float, rec: "Recorder") -> None:
+    def consume(self, msgs: list[Message], arrival: float, rec: Recorder) -> None:
         for m in msgs:
             if m.mid == MID.MT_DATA2:
                 try:
@@ -464,7 +464,7 @@ class Recorder:
         stem, suffix = self.out_raw.with_suffix(""), self.out_raw.suffix or ".mtb"
         return [stem.with_name(f"{stem.name}-{seg}{suffix}") for seg in SEGMENTS]
 
-    def start(self) -> "Recorder":
+    def start(self) -> Recorder:
         """Connect, configure and start recording.  Raises a :class:`LinkError` subclass on failure
         (nothing is left open and no output file is left behind)."""
         if self._state != "idle":
@@ -517,7 +517,7 @@ class Recorder:
     def finished(self) -> bool:
         return self._done.is_set()
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -631,7 +631,7 @@ class Recorder:
             for link in links:
                 link.close()
             raise
-        paths = dict(zip(SEGMENTS, self.raw_paths))
+        paths = dict(zip(SEGMENTS, self.raw_paths, strict=True))
         for seg, want in (("thigh", self.thigh_id), ("shank", self.shank_id)):
             if want not in found:
                 for link in links:
@@ -782,7 +782,7 @@ class Recorder:
     def _time(self, slot: int) -> float:
         return (slot - (self._start_slot or 0)) / self.rate
 
-    def _advance(self, final: bool) -> list[tuple]:
+    def _advance(self, final: bool) -> list[tuple]:  # noqa: C901 (issue 16: to be split into steps)
         """Under the lock: settle the alignment, finalise rows, return the rows to write."""
         kind = self._kind_label()
         if kind == "mti":

@@ -22,14 +22,23 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
 
 import serial
 from serial.tools import list_ports
 
-from backend.devices.xbus import (BID_MASTER, MAX_PAYLOAD, MID, Message, XbusParser, decode_device_id, decode_error,
-                                  encode_frame, mid_name)
+from backend.devices.xbus import (
+    BID_MASTER,
+    MAX_PAYLOAD,
+    MID,
+    Message,
+    XbusParser,
+    decode_device_id,
+    decode_error,
+    encode_frame,
+    mid_name,
+)
 
 XSENS_VID = 0x2639
 FTDI_VID = 0x0403
@@ -200,7 +209,7 @@ class XbusLink:
         self.baudrate: int | None = None
 
     # -------------------------------------------------------------------------------- open / close
-    def open(self) -> "XbusLink":
+    def open(self) -> XbusLink:
         """Open the port at the requested baud rate (or 115200; call :meth:`detect_baudrate` next)."""
         baud = self._requested_baud or DEFAULT_BAUDRATE
         try:
@@ -228,7 +237,7 @@ class XbusLink:
     def is_open(self) -> bool:
         return self._ser is not None
 
-    def __enter__(self) -> "XbusLink":
+    def __enter__(self) -> XbusLink:
         return self.open() if self._ser is None else self
 
     def __exit__(self, *exc) -> None:

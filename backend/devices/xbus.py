@@ -19,9 +19,9 @@ Pure Python + numpy; no serial port here.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -407,7 +407,7 @@ class XbusParser:
         self._finished = True
         return self._scan(eof=True)
 
-    def _scan(self, *, eof: bool) -> list[Message]:
+    def _scan(self, *, eof: bool) -> list[Message]:  # noqa: C901 (issue 16: to be split into steps)
         buf = self._buf
         n = len(buf)
         out: list[Message] = []

@@ -17,9 +17,10 @@ Formats (``fmt``):
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from backend.formats.errors import FormatError
 from estimator.recording import Recording

@@ -82,7 +82,8 @@ class SensorFill:
 
     @property
     def mostly_filled(self) -> bool:
-        return self.share >= MOSTLY_FILLED_SHARE or self.longest_s > LONG_GAP_S * (1 + 1e-3)   # 3 samples at 59.999 Hz are 50 ms
+        # (1 + 1e-3): 3 samples at 59.999 Hz are 50 ms
+        return self.share >= MOSTLY_FILLED_SHARE or self.longest_s > LONG_GAP_S * (1 + 1e-3)
 
     def warning(self) -> AnalysisWarning:
         name = display_name(self.file)

@@ -36,25 +36,48 @@ recording needs two sensors.  Messages name the byte offset (``at byte offset N:
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-
 from backend.devices import awinda as aw
 from backend.devices import mtdata2 as md
-from backend.devices.xbus import (BID_MASTER, MID, Configuration, DeviceConfiguration, DeviceError, XbusError,
-                                  decode_configuration, decode_error, decode_output_configuration,
-                                  encode_configuration, encode_frame, encode_output_configuration, format_device_id,
-                                  mid_name, parse_device_id, period_for_rate_guess, rate_from_period_guess, scan)
+from backend.devices.xbus import (
+    BID_MASTER,
+    MID,
+    Configuration,
+    DeviceConfiguration,
+    DeviceError,
+    XbusError,
+    decode_configuration,
+    decode_error,
+    decode_output_configuration,
+    encode_configuration,
+    encode_frame,
+    encode_output_configuration,
+    format_device_id,
+    mid_name,
+    parse_device_id,
+    period_for_rate_guess,
+    rate_from_period_guess,
+    scan,
+)
 from backend.formats.errors import FormatError
 from backend.formats.filled import SensorFill, display_name
-from backend.formats.source import load_bytes
 from backend.formats.open_csv import MAX_FILL_S
-from estimator.recording import (MAX_RATE_HZ, MIN_DURATION_S, MIN_RATE_HZ, Recording, RecordingError,
-                                 check_plausible, units_problem)
+from backend.formats.source import load_bytes
+from estimator.recording import (
+    MAX_RATE_HZ,
+    MIN_DURATION_S,
+    MIN_RATE_HZ,
+    Recording,
+    RecordingError,
+    check_plausible,
+    units_problem,
+)
 from estimator.warning_codes import AnalysisWarning
 
 _TOL = 1e-6                     # relative tolerance on the 100 ms limit
@@ -110,7 +133,7 @@ class MtbLog:
     dropped_bytes: int = 0
     dropped_runs: list[tuple[int, int]] = field(default_factory=list)
     warnings: list[AnalysisWarning] = field(default_factory=list)     # notes on the log (code input_note)
-    cut: "MtbCut | None" = None                                      # the log ends before its end
+    cut: MtbCut | None = None                                      # the log ends before its end
 
     def update_rate(self) -> tuple[float | None, str]:
         """(rate Hz, where it came from) from the OutputConfiguration, else the Configuration period."""
@@ -174,7 +197,7 @@ class MtbCut:
                 f"out: it is cut short")
 
 
-def _cut_note(log: "MtbLog") -> str:
+def _cut_note(log: MtbLog) -> str:
     return f"; {log.cut.note()}" if log.cut is not None else ""
 
 
@@ -226,7 +249,7 @@ def _not_xbus(data: bytes, name: str) -> FormatError:
     return FormatError(f"at byte offset 0: {what}", file=name)
 
 
-def parse_mtb(data: bytes, name: str = "mtb log") -> MtbLog:
+def parse_mtb(data: bytes, name: str = "mtb log") -> MtbLog:  # noqa: C901 (issue 16: to be split into steps)
     """Parse a whole ``.mtb`` log (bytes).  Raises :class:`FormatError` (with a byte offset) when the bytes
     are not Xbus at all; damaged bytes and undecodable messages become warnings, and a log that ends before
     its end (cut in a message, or without its "recording stopped") is described in :attr:`MtbLog.cut`."""
@@ -390,8 +413,8 @@ def _select(log: MtbLog, thigh_id: Any, shank_id: Any) -> tuple[DeviceStream, De
         only = next(iter(streams.values()))
         listed = ""
         if log.configuration is not None and len(log.configuration.devices) > 1:
-            listed = (f"; the Configuration lists {', '.join(format_device_id(d) for d in log.configuration.device_ids)}"
-                      f" but the others sent no data")
+            ids = ", ".join(format_device_id(d) for d in log.configuration.device_ids)
+            listed = f"; the Configuration lists {ids} but the others sent no data"
         raise FormatError(f"at byte offset {int(only.offsets[0])}: only one MTw ({only.label}) sent data{listed}. "
                           f"A knee recording needs two sensors, one on the thigh and one on the shank"
                           f"{_cut_note(log)}", file=name)
@@ -457,7 +480,7 @@ def _frames(a: int, b: int) -> str:
     return f"frame {a & 0xFFFFFFFF}" if a == b else f"frames {a & 0xFFFFFFFF}–{b & 0xFFFFFFFF}"
 
 
-def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *, thigh_id: Any = None,
+def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *, thigh_id: Any = None,  # noqa: C901 (issue 16: to be split into steps)
              shank_id: Any = None, name: str | None = None, rate_hz: float | None = None) -> Recording:
     """Read a two-MTw Awinda ``.mtb`` log into a thigh/shank :class:`~estimator.recording.Recording`.
 

@@ -20,17 +20,25 @@ import csv
 import math
 import os
 import re
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from itertools import chain, repeat
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
 from backend.formats.errors import FormatError
 from backend.formats.source import Blocks, open_blocks
 from backend.formats.truncation import CutRow, Kinds, cut_row, field_width, tail_start
-from estimator.recording import (GRAVITY, MAX_RATE_HZ, MIN_DURATION_S, MIN_RATE_HZ, Recording,
-                                 check_plausible, units_problem)
+from estimator.recording import (
+    GRAVITY,
+    MAX_RATE_HZ,
+    MIN_DURATION_S,
+    MIN_RATE_HZ,
+    Recording,
+    check_plausible,
+    units_problem,
+)
 from estimator.warning_codes import AnalysisWarning
 
 SEGMENTS = ("thigh", "shank")
@@ -223,7 +231,7 @@ def _parse_header(line: str, line_no: int, name: str, columns: Sequence[str], wh
     if missing:
         hints = []
         for c in missing:
-            near = [f.strip() for f, n in zip(fields, names) if n != c and n.startswith(c)]
+            near = [f.strip() for f, n in zip(fields, names, strict=True) if n != c and n.startswith(c)]
             if near:
                 hints.append(f"{near[0]!r} is not {c!r}")
         plural = "s" if len(missing) > 1 else ""
@@ -289,7 +297,7 @@ def _careful_chunk(lines: list[str], first_line: int, nf: int, idx: list[int], c
                     break
             raise FormatError(f"row has {len(fields)} fields, the header has {nf}{hint}",
                               file=name, line=line_no)
-        for j, (k, col) in enumerate(zip(idx, columns)):
+        for j, (k, col) in enumerate(zip(idx, columns, strict=True)):
             tok = fields[k].strip()
             try:
                 if "_" in tok or not tok.isascii():    # float() takes these, numpy.loadtxt not
@@ -378,7 +386,7 @@ def _read_table(source: Any, name: str | None, columns: Sequence[str], what: str
         return _stream_table(blocks, columns, what, allow_cut)
 
 
-def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: bool) -> _Table:
+def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: bool) -> _Table:  # noqa: C901 (issue 16: to be split into steps)
     name = blocks.name
     text = _TextLines(blocks, name)
     header = False
@@ -582,7 +590,7 @@ def _fill_time_gaps(t: np.ndarray, sig: np.ndarray, table: _Table, dt_med: float
     lines_new = np.empty(n_new, np.int64)
     inserted = np.ones(n_new, bool)
     t_new[pos], sig_new[pos], lines_new[pos], inserted[pos] = t, sig, lines, False
-    for g, kk in zip(gaps.tolist(), k.tolist()):
+    for g, kk in zip(gaps.tolist(), k.tolist(), strict=True):
         p = pos[g]
         frac = np.arange(1, kk + 1) / (kk + 1)
         t_new[p + 1: p + 1 + kk] = t[g] + frac * (t[g + 1] - t[g])   # evenly inside the gap
@@ -631,7 +639,7 @@ def _fill_missing(t: np.ndarray, sig: np.ndarray, lines: np.ndarray, inserted: n
             key = (tuple(fs.tolist()), tuple(fe.tolist()))
             reports.setdefault(key, []).append(col)
     for (fs, fe), cols in reports.items():
-        count = int(sum(e - s for s, e in zip(fs, fe)))
+        count = int(sum(e - s for s, e in zip(fs, fe, strict=True)))
         ends = []
         if fs[0] == 0:
             ends.append("start")
@@ -715,18 +723,18 @@ def _write_table(path: str | os.PathLike, columns: Sequence[str], arrays: Sequen
     """Write columns to ``path`` atomically (a temporary file renamed into place)."""
     arrays = [np.asarray(a, dtype=float) for a in arrays]
     n = arrays[0].shape[0]
-    for c, a in zip(columns, arrays):
+    for c, a in zip(columns, arrays, strict=True):
         if a.shape != (n,):
             raise ValueError(f"{c}: shape {a.shape}, expected ({n},)")
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    cols = [list(map(f, a.tolist())) for f, a in zip(formats, arrays)]
+    cols = [list(map(f, a.tolist())) for f, a in zip(formats, arrays, strict=True)]
     try:
         with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(",".join(columns) + "\n")
             for start in range(0, n, 50_000):
                 stop = min(n, start + 50_000)
-                fh.write("\n".join(map(",".join, zip(*(c[start:stop] for c in cols)))))
+                fh.write("\n".join(map(",".join, zip(*(c[start:stop] for c in cols), strict=True))))
                 fh.write("\n")
         os.replace(tmp, path)
     except OSError as exc:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from backend.formats.errors import FormatError
 
@@ -75,7 +76,7 @@ class Blocks:
         self.rereadable = view is not None or self._fh_seekable or self._start is not None
         self._end = None                     # a file object: where a full read left it (restored on close)
 
-    def __enter__(self) -> "Blocks":
+    def __enter__(self) -> Blocks:
         return self
 
     def __exit__(self, *exc: object) -> None:

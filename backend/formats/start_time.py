@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import os
 import re
-from datetime import datetime, timedelta, timezone
+from collections.abc import Iterable
+from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
-from typing import Iterable
 
 _HEAD_BYTES = 65536
 
@@ -75,12 +75,12 @@ def parse_stamp(text: str) -> datetime | None:
             local = datetime(y, mo, d, h, mi, s, int(frac.ljust(6, "0")[:6]) if frac else 0, tzinfo=zone)
         except ValueError:
             return None
-        return local.astimezone(timezone.utc)
+        return local.astimezone(UTC)
     try:
         dt = datetime.fromisoformat(t)
     except ValueError:
         return None
-    return dt.astimezone(timezone.utc) if dt.utcoffset() is not None else None
+    return dt.astimezone(UTC) if dt.utcoffset() is not None else None
 
 
 def _text_head(path: str) -> str:
@@ -116,7 +116,7 @@ def _utc_columns(header: list[str], row: list[str]) -> datetime | None:
         nano = int(float(row[col["UTC_Nano"]])) if "UTC_Nano" in col and row[col["UTC_Nano"]].strip() else 0
         if not valid & 0x04 or y < 1980:
             return None
-        return datetime(y, mo, d, h, mi, s, tzinfo=timezone.utc) + timedelta(microseconds=nano // 1000)
+        return datetime(y, mo, d, h, mi, s, tzinfo=UTC) + timedelta(microseconds=nano // 1000)
     except (ValueError, OverflowError):
         return None
 
@@ -180,7 +180,7 @@ def configuration_time(date: str, time: str) -> datetime | None:
                          int(time[4:6]), int(time[6:]) * 10000)
     except ValueError:
         return None
-    return local.astimezone().astimezone(timezone.utc)
+    return local.astimezone().astimezone(UTC)
 
 
 _BY_FORMAT = {"xsens-dot": dot_start_time, "xsens-txt": txt_start_time, "mtb": mtb_start_time}

@@ -51,14 +51,25 @@ from __future__ import annotations
 import math
 import os
 import re
-from typing import Any, Iterator, Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
 from backend.formats.errors import FormatError
 from backend.formats.truncation import CutRow, Kinds, cut_row, tail_start
-from backend.formats.xsens_pair import (SensorTable, check_rate, choose_pair, decode_text, linear_fill, load_bytes,
-                                        pair_tables, short, split_acc_gyr, unwrap_clock)
+from backend.formats.xsens_pair import (
+    SensorTable,
+    check_rate,
+    choose_pair,
+    decode_text,
+    linear_fill,
+    load_bytes,
+    pair_tables,
+    short,
+    split_acc_gyr,
+    unwrap_clock,
+)
 from estimator import quaternion as quat
 from estimator.recording import GRAVITY, Recording
 
@@ -171,7 +182,7 @@ def _ints(cells: list[str], lines: list[int], name: str, col: str) -> np.ndarray
     return out
 
 
-def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None,
+def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None,  # noqa: C901 (issue 16: to be split into steps)
                    rate_hz: float | None = None) -> SensorTable:
     """Read one Xsens DOT CSV into a :class:`~backend.formats.xsens_pair.SensorTable` (values: specific force
     and angular rate in rad/s for a rate-quantities file, quaternion w,x,y,z and free acceleration for a
@@ -259,7 +270,7 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
                               f"is too little left to analyse", file=name, line=cut.line)
         raise FormatError("fewer than 2 data rows after the column header (truncated?)", file=name,
                           line=h + 1)
-    cols = list(zip(*rows))
+    cols = list(zip(*rows, strict=True))
     lines_arr = np.asarray(row_lines, np.int64)
     pc = unwrap_clock(_ints(list(cols[where["PacketCounter"]]), row_lines, name, "PacketCounter"), WRAP,
                       lines_arr, name, "PacketCounter")

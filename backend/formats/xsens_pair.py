@@ -23,15 +23,16 @@ Pairing (:func:`pair_tables`):
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 from backend.formats.errors import FormatError
 from backend.formats.filled import display_name, from_mask
-from backend.formats.source import load_bytes as _load_source_bytes
 from backend.formats.open_csv import MAX_FILL_S
+from backend.formats.source import load_bytes as _load_source_bytes
 from backend.formats.truncation import CutRow
 from estimator.recording import MAX_RATE_HZ, MIN_DURATION_S, MIN_RATE_HZ, Recording, check_plausible, units_problem
 from estimator.warning_codes import AnalysisWarning
@@ -328,7 +329,7 @@ def _fill_table(tab: SensorTable, seg: str, pos: np.ndarray, rows: slice, m: int
     row_at[pos] = np.arange(pos.size)
     notes: list[str] = []
     n_missing = 0
-    for a, b in zip(starts.tolist(), stops.tolist()):
+    for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
         k = b - a
         before = int(row_at[a - 1]) if a > 0 else -1     # the rows around the hole are present
         after = int(row_at[b]) if b < m else -1

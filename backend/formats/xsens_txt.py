@@ -29,15 +29,24 @@ from __future__ import annotations
 import math
 import os
 import re
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
 from backend.formats.errors import FormatError
 from backend.formats.truncation import CutRow, Kinds, cut_row, tail_start
-from backend.formats.xsens_pair import (SensorTable, check_rate, choose_pair, decode_text, load_bytes,
-                                        pair_tables, short, unwrap_clock)
+from backend.formats.xsens_pair import (
+    SensorTable,
+    check_rate,
+    choose_pair,
+    decode_text,
+    load_bytes,
+    pair_tables,
+    short,
+    unwrap_clock,
+)
 from estimator.recording import Recording
 
 KIND = "MT Manager text export"
@@ -197,7 +206,7 @@ def _counters(cells: list[str], lines: list[int], name: str) -> np.ndarray:
     return out
 
 
-def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None,
+def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None,  # noqa: C901 (issue 16: to be split into steps)
                    rate_hz: float | None = None, need: Sequence[str] = ("Acc", "Gyr")) -> SensorTable:
     """Read one MT Manager text export into a :class:`~backend.formats.xsens_pair.SensorTable`.
 
@@ -245,7 +254,7 @@ def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None
     body = lines[h + 1: end]
     counts = [ln.count(delim) for ln in body]
     rows: list[list[str]] = []
-    for r, (ln, k) in enumerate(zip(body, counts)):
+    for r, (ln, k) in enumerate(zip(body, counts, strict=True)):
         if k != nf - 1 or not ln.strip() or ln.lstrip().startswith("//"):
             _bad_row(ln, k + 1, nf, h + 2 + r, delim, header_no, name)
         rows.append(ln.split(delim, last + 1))

@@ -20,7 +20,7 @@ def _text(img, text, org, scale, colour=(255, 255, 255), thickness=1):
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thickness, cv2.LINE_AA)
 
 
-def annotate(bgr: np.ndarray, detection: PhotoDetection | None, *, points: dict | None = None,
+def annotate(bgr: np.ndarray, detection: PhotoDetection | None, *, points: dict | None = None,  # noqa: C901 (issue 16: to be split into steps)
              tilts_deg: dict | None = None, problems: list[str] | None = None, title: str = "") -> bytes:
     """JPEG bytes of the annotated photo.  ``points``: landmark → (x, y) px actually used (e.g. moved by
     hand; default the detection's markers); ``tilts_deg``: segment → tilt in degrees to print."""

@@ -33,7 +33,7 @@ class MarkerColour:
     @property
     def centre_hue_deg(self) -> float:
         lo, hi = self.hue_deg
-        return ((lo + ((hi - lo) % 360.0) / 2.0)) % 360.0
+        return (lo + ((hi - lo) % 360.0) / 2.0) % 360.0
 
 
 # Skin is orange-red (hue ≈ 0–40°, saturation 0.15–0.65), so red and orange markers are unreliable on skin.

@@ -90,7 +90,7 @@ def _runs(mask: np.ndarray, min_len: int = 1) -> list[tuple[int, int]]:
     """[start, end) of the True runs of a 1-D bool array, at least ``min_len`` long."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    return [(int(s), int(e)) for s, e in zip(starts, ends) if e - s >= min_len]
+    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True) if e - s >= min_len]
 
 
 def _close_gaps(mask: np.ndarray, gap: int) -> np.ndarray:
@@ -217,7 +217,7 @@ HINTS = {"api": {"side": "put it in the Side slot", "front": "put it in the Fron
                  "use_leg": "run with --leg {leg}"}}
 
 
-def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: str = "api") -> Plausibility:
+def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: str = "api") -> Plausibility:  # noqa: C901 (issue 16: to be split into steps)
     """The votes of the two cues → a :class:`Plausibility` for a photo given as ``view`` of ``leg``
     (``facing``: the image edge the patient faces in a side photo, as expected; ``wording``: "api" or
     "cli", the words of what to do)."""

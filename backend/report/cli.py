@@ -10,7 +10,7 @@ service would print for the same file.
 from __future__ import annotations
 
 import argparse
-from datetime import date, datetime, timezone
+from datetime import UTC, date, datetime
 from pathlib import Path
 
 TASKS = ("lunge", "squat", "gait", "other")
@@ -91,14 +91,15 @@ def build_file_report(session_path: str | Path | list, *, side: str, task: str =
     sess = RecordingSession(task=task, side=side, format=fmt, thigh_id=thigh_id, shank_id=shank_id,
                             sampling_rate_hz=float(recording.rate_hz), duration_s=float(recording.duration_s),
                             n_samples=int(recording.n_samples))
-    analysis = Analysis(result_npz=encode_result(kin), cycles=cycles, excluded_cycles=sorted((set(exclude) | outliers) - set(include)),
+    analysis = Analysis(result_npz=encode_result(kin), cycles=cycles,
+                        excluded_cycles=sorted((set(exclude) | outliers) - set(include)),
                         estimator_version=__version__, quality=kin.quality.to_dict(), warnings=warnings)
     arrays = decode_result(analysis.result_npz)     # the stored float64 result, as the service reads it
     file_date = None
     if when is None:
         when = recording.recorded_at          # the start time the file states (UTC), if it states one
     if when is None:                           # else the file's date: printed as such, never as "Recorded"
-        file_date = datetime.fromtimestamp(max(p.stat().st_mtime for p in paths), tz=timezone.utc)
+        file_date = datetime.fromtimestamp(max(p.stat().st_mtime for p in paths), tz=UTC)
     view = cycles_view(sess, analysis, arrays=arrays, age_years=age_at(dob, when or file_date))
     inp = ReportInput(
         clinic_name=clinic, patient_name=patient, pseudonym=pseudonym or "–", task=task, side=side,

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import io
 import threading
+from collections.abc import Sequence
 from contextlib import contextmanager
-from typing import Sequence
 
 import numpy as np
 from matplotlib import rc_context
@@ -89,8 +89,8 @@ def envelope_line(t: np.ndarray, y: np.ndarray, max_buckets: int = MAX_BUCKETS) 
         return t, y
     starts = _buckets(n, max_buckets)
     ends = np.append(starts[1:], n)
-    i_min = starts + np.array([np.argmin(y[a:b]) for a, b in zip(starts, ends)])
-    i_max = starts + np.array([np.argmax(y[a:b]) for a, b in zip(starts, ends)])
+    i_min = starts + np.array([np.argmin(y[a:b]) for a, b in zip(starts, ends, strict=True)])
+    i_max = starts + np.array([np.argmax(y[a:b]) for a, b in zip(starts, ends, strict=True)])
     idx = np.sort(np.unique(np.concatenate([i_min, i_max, [0, n - 1]])))
     return t[idx], y[idx]
 
@@ -137,7 +137,7 @@ def angle_curves_svg(angles: dict[str, np.ndarray], side: str, *, width_mm: floa
         axes = fig.subplots(3, 1, sharex=True)
         t = np.asarray(angles["time_s"], dtype=float)
         colour = SIDE_COLOURS.get(side, SIDE_COLOURS["right"])
-        for ax, name in zip(axes, ("flexion", "varus", "internal_rotation")):
+        for ax, name in zip(axes, ("flexion", "varus", "internal_rotation"), strict=True):
             y = np.asarray(angles[f"{name}_deg"], dtype=float)
             sd = np.asarray(angles[f"{name}_sd_deg"], dtype=float)
             ax.fill_between(*envelope_band(t, y - 2 * sd, y + 2 * sd), color=colour, alpha=0.22, linewidth=0,
@@ -191,7 +191,7 @@ def cycles_svg(view: dict, *, width_mm: float = 178, height_mm: float = 62) -> b
     with _style():
         fig = _figure(width_mm, height_mm)
         axes = fig.subplots(1, 3)
-        for ax, name in zip(axes, ("flexion", "varus", "internal_rotation")):
+        for ax, name in zip(axes, ("flexion", "varus", "internal_rotation"), strict=True):
             norm = view.get("normative")
             if norm and name == norm.get("angle"):
                 m, s = _arr(norm["mean_deg"]), _arr(norm["sd_deg"])
@@ -218,7 +218,7 @@ def cycles_svg(view: dict, *, width_mm: float = 178, height_mm: float = 62) -> b
         axes[0].set_ylabel("degrees")
         handles, labels = [], []
         for ax in axes:
-            for h, lab in zip(*ax.get_legend_handles_labels()):
+            for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
                 if lab not in labels:
                     handles.append(h)
                     labels.append(lab)
@@ -234,7 +234,7 @@ def comparison_svg(comparison: dict, *, width_mm: float = 178, height_mm: float 
     with _style():
         fig = _figure(width_mm, height_mm)
         axes = fig.subplots(1, 3)
-        for ax, name in zip(axes, ("flexion", "varus", "internal_rotation")):
+        for ax, name in zip(axes, ("flexion", "varus", "internal_rotation"), strict=True):
             for side in ("right", "left"):
                 v = comparison.get(side)
                 if not v:

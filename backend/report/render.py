@@ -17,16 +17,24 @@ import io
 import logging
 import os
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from backend.report.words import (FORMAT_WORDS, METRIC_COLUMNS, SIDE_WORDS, TASK_WORDS, clinician_warning,
-                                  sentence_start,
-                                  number, warning_pair)
+from backend.report.words import (
+    FORMAT_WORDS,
+    METRIC_COLUMNS,
+    SIDE_WORDS,
+    TASK_WORDS,
+    clinician_warning,
+    number,
+    sentence_start,
+    warning_pair,
+)
 from backend.services.cycles import ZERO_DEPENDENT_METRICS
 from estimator.uncertainty import BAND_MEANING, band_half_width
 
@@ -142,7 +150,8 @@ def _thumbnail_uri(image: bytes | str, what: str) -> str:
             image = base64.b64decode(m.group(2), validate=False)
         except ValueError:
             raise ReportError(f"{what}: the data URI is not valid base64") from None
-    if not isinstance(image, (bytes, bytearray)) or not (image[:8] == b"\x89PNG\r\n\x1a\n" or image[:3] == b"\xff\xd8\xff"):
+    if not isinstance(image, (bytes, bytearray)) or not (image[:8] == b"\x89PNG\r\n\x1a\n"
+                                                          or image[:3] == b"\xff\xd8\xff"):
         raise ReportError(f"{what}: not a PNG or JPEG image")
     from PIL import Image, UnidentifiedImageError
 
@@ -188,7 +197,7 @@ def _when(dt: datetime | None) -> str:
     if dt is None:
         return "–"
     if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=timezone.utc)
+        dt = dt.replace(tzinfo=UTC)
     local = dt.astimezone()
     return local.strftime("%Y-%m-%d %H:%M ") + (local.strftime("%Z") or local.strftime("UTC%z"))
 
@@ -241,8 +250,8 @@ def _calibration(inp: ReportInput) -> dict:
         photos.append({"uri": _thumbnail_uri(image, f"calibration.photos[{i}]"), "caption": caption or ""})
     details = [(str(a), str(b)) for a, b in (given.get("details") or [])]
     # printed as a sentence under its heading (issue 14.12)
-    return {"method": method, "title": title, "summary": sentence_start(given.get("summary") or default), "photos": photos,
-            "details": details}
+    return {"method": method, "title": title, "summary": sentence_start(given.get("summary") or default),
+            "photos": photos, "details": details}
 
 
 def _warning_pairs(warnings: Sequence[Any]) -> list[tuple[str, str]]:
@@ -318,11 +327,11 @@ def _cycle_table(view: dict) -> dict:
 def _comparison_table(cmp: Mapping[str, Any]) -> list[dict]:
     out = []
     for key, label, unit, d in METRIC_COLUMNS:
-        r, l = cmp["right"], cmp["left"]
+        right, left = cmp["right"], cmp["left"]
         si = cmp.get("symmetry_index_pct", {})
         out.append({"label": label, "unit": unit,
-                    "right": f"{number(r['mean'].get(key), d)} ± {number(r['sd'].get(key), d)}",
-                    "left": f"{number(l['mean'].get(key), d)} ± {number(l['sd'].get(key), d)}",
+                    "right": f"{number(right['mean'].get(key), d)} ± {number(right['sd'].get(key), d)}",
+                    "left": f"{number(left['mean'].get(key), d)} ± {number(left['sd'].get(key), d)}",
                     "difference": number(cmp.get("difference_right_minus_left", {}).get(key), d),
                     "symmetry": number(si[key], 1) if key in si else "n/a"})
         if cmp.get("calibrations_differ") and key in ZERO_DEPENDENT_METRICS:
@@ -345,7 +354,7 @@ def build_context(inp: ReportInput) -> dict:
         raise ReportError(f"angles: missing {', '.join(missing)}")
     warning_pairs = _warning_pairs(inp.warnings)
     redact = name_redactor(inp.patient_name) if inp.pseudonymise else (lambda text: text or "")
-    generated = inp.generated_at or datetime.now(timezone.utc)
+    generated = inp.generated_at or datetime.now(UTC)
 
     if inp.pseudonymise:
         patient = {"label": inp.pseudonym, "rows": [("Patient (pseudonym)", inp.pseudonym)],

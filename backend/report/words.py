@@ -7,7 +7,8 @@ printed below each plain-word title.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from estimator.warning_codes import WARNING_KINDS, AnalysisWarning
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
@@ -98,7 +98,7 @@ def user_for_token(db: Session, token: str | None) -> User | None:
     if not token:
         return None
     login = db.scalar(select(LoginSession).where(LoginSession.token_sha256 == token_sha256(token)))
-    if login is None or login.expires_at < datetime.now(timezone.utc) or not login.user.is_active:
+    if login is None or login.expires_at < datetime.now(UTC) or not login.user.is_active:
         return None
     return login.user
 

@@ -6,8 +6,8 @@ loads the stored result and shapes it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import date, datetime
-from typing import Sequence
 
 import numpy as np
 from sqlalchemy import select
@@ -156,12 +156,12 @@ def comparison_view(db, clinic_id: int, patient_id: int, task: str, *, known: Se
             if differ and m in ZERO_DEPENDENT_METRICS:
                 difference[m] = None
                 continue
-            r, l = sides["right"]["mean"].get(m), sides["left"]["mean"].get(m)
-            difference[m] = None if r is None or l is None else round(r - l, 3)
+            right, left = sides["right"]["mean"].get(m), sides["left"]["mean"].get(m)
+            difference[m] = None if right is None or left is None else round(right - left, 3)
             # the index divides by the mean of both sides: meaningful for magnitudes only, not for signed
             # angles near zero (varus/rotation at peak flexion), which get the difference alone
             if m in SYMMETRY_METRICS:
-                si = symmetry_index(r, l)
+                si = symmetry_index(right, left)
                 symmetry[m] = None if si is None else round(si, 2)
     return {"task": task, "right": sides["right"], "left": sides["left"], "symmetry_index_pct": symmetry,
             "difference_right_minus_left": difference,

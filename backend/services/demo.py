@@ -11,7 +11,7 @@ from sqlalchemy import func, select
 
 from backend.db.models import Clinic, Patient
 from backend.services.accounts import create_user
-from backend.services.sessions import Staging, StagedFile, create_session, parse_staged, run_analysis
+from backend.services.sessions import StagedFile, Staging, create_session, parse_staged, run_analysis
 
 DEMO_EMAIL = "demo@genulab.example"
 DEMO_CLINIC = "Demo clinic"

@@ -41,7 +41,7 @@ import numpy as np
 from backend.db.models import utcnow
 from backend.services.sessions import api_message
 from estimator.live_preview import REFERENCE_S, PreviewReference, flexion_preview, preview_reference
-from estimator.recording import MIN_DURATION_S as MIN_STORE_S   # shorter recordings cannot be analysed
+from estimator.recording import MIN_DURATION_S as MIN_STORE_S  # shorter recordings cannot be analysed
 from estimator.warning_codes import AnalysisWarning
 
 log = logging.getLogger("genulab.live")
@@ -145,7 +145,7 @@ class PreviewBuffer:
             if self._last_index >= 0 and idx[0] > self._last_index + 1:
                 self.gaps += 1            # the thread was starved for longer than the recorder keeps
             self._last_index = int(idx[-1])
-            for i, row in zip(idx.tolist(), rows):
+            for i, row in zip(idx.tolist(), rows, strict=True):
                 b = i // self.k
                 if self._pending_block is not None and b != self._pending_block:
                     self._emit()
@@ -413,12 +413,11 @@ class LiveRegistry:
             return self._captures.get(capture_id)
 
     # ---- start / discard
-    def start(self, req: CaptureRequest, *, clinic_id: int, user_id: int, offered: list[str]) -> LiveCapture:
+    def start(self, req: CaptureRequest, *, clinic_id: int, user_id: int, offered: list[str]) -> LiveCapture:  # noqa: C901 (issue 16: to be split into steps)
         """Reserve the port(s), connect and start recording (blocks while the device is configured:
         run it in a worker thread).  :class:`LiveError` with a one-line reason on failure."""
         from backend.devices.recorder import Recorder, RecorderError
         from backend.devices.serial_link import LinkError
-
         from backend.devices.xbus import format_device_id, parse_device_id
 
         ports = [p for p in (req.port, req.port2) if p]
@@ -524,7 +523,7 @@ class LiveRegistry:
                 log.warning("stopping live capture %s failed", cap.id, exc_info=True)
 
 
-_REGISTRIES: "weakref.WeakSet[LiveRegistry]" = weakref.WeakSet()
+_REGISTRIES: weakref.WeakSet[LiveRegistry] = weakref.WeakSet()
 
 
 @atexit.register

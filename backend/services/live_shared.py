@@ -39,10 +39,11 @@ import socket
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import replace
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
@@ -418,8 +419,8 @@ class SharedCaptures:
                     refusals.append(str(exc))
                     continue
                 if recording.duration_s < MIN_STORE_S:
-                    refusals.append(f"{stamp + path.suffix}: only {recording.duration_s:.1f} s of data from both sensors; "
-                                    f"at least {MIN_STORE_S:g} s are needed for an analysis")
+                    refusals.append(f"{stamp + path.suffix}: only {recording.duration_s:.1f} s of data from both "
+                                    f"sensors; at least {MIN_STORE_S:g} s are needed for an analysis")
                     continue
                 ended = AnalysisWarning("input_capture_ended_early",
                                         f"the capture ended early: {reason}; the session was made from what "

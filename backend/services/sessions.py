@@ -16,10 +16,11 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterable, Mapping, Sequence
+from typing import BinaryIO
 
 import numpy as np
 from sqlalchemy import select, update
@@ -153,7 +154,7 @@ def write_staged(directory: Path, named_sources: Sequence[tuple[str | None, byte
     """Write ``(client filename, bytes or a binary file object)`` into ``directory`` under safe, distinct
     base names (the readers take paths; names matter for sniffing and for the messages)."""
     staged = []
-    for fname, (_, source) in zip(_staged_names([name for name, _ in named_sources]), named_sources):
+    for fname, (_, source) in zip(_staged_names([name for name, _ in named_sources]), named_sources, strict=True):
         p = directory / fname
         with open(p, "wb") as out:
             if isinstance(source, (bytes, bytearray, memoryview)):
@@ -210,7 +211,7 @@ class Staging:
             self._lock.close()                               # closing the file releases the lock
             self._lock = None
 
-    def __enter__(self) -> "Staging":
+    def __enter__(self) -> Staging:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -258,13 +259,14 @@ def sweep_stale_staging(tmp_root: Path, *, unlocked_max_age_s: float = UNLOCKED_
     return removed
 
 
-def stage_stored_files(db: Session, tmp_root: Path, files: Sequence[tuple[int, str]]) -> tuple[Staging, list[StagedFile]]:
+def stage_stored_files(db: Session, tmp_root: Path,
+                       files: Sequence[tuple[int, str]]) -> tuple[Staging, list[StagedFile]]:
     """The stored uploads ``(file id, client filename)`` copied chunk by chunk into a fresh :class:`Staging`
     (see :mod:`backend.services.upload_store`); the caller calls ``staging.cleanup()`` in a ``finally``."""
     staging = Staging(tmp_root, "staged-")
     try:
         staged = []
-        for (file_id, _), fname in zip(files, _staged_names([name for _, name in files])):
+        for (file_id, _), fname in zip(files, _staged_names([name for _, name in files]), strict=True):
             with open(staging.path / fname, "wb") as out:
                 upload_store.copy_file(db, file_id, out)
             staged.append(StagedFile(fname, staging.path / fname))
@@ -421,7 +423,7 @@ def _back_when_busy(db_factory, analysis_id: int, me: str, exc: BaseException) -
     return "busy"
 
 
-def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: Path, *,
+def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: Path, *,  # noqa: C901 (issue 16: to be split into steps)
                  heartbeat_s: float = 2.0, me: str | None = None, stop: threading.Event | None = None) -> str:
     """Run one queued analysis to done/failed.  Returns the final status, or "skipped" when the analysis
     was not queued (another worker has it, or it was already finished: duplicates in the queue are harmless).

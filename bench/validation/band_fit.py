@@ -128,7 +128,7 @@ def leave_one_family_out(outcomes) -> dict:
         model, train_cov = fit(train)
         cov = coverage(model, test)
         out[held] = (FittedBand(model, set(families) - {held}, tuple(train_cov)),
-                     dict(zip(("flexion", "varus", "internal_rotation"), cov)))
+                     dict(zip(("flexion", "varus", "internal_rotation"), cov, strict=True)))
     return out
 
 

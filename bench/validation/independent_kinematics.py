@@ -66,7 +66,7 @@ class Trajectory:
         self._d2 = spline.derivative(2)
 
     @classmethod
-    def through(cls, t_grid: np.ndarray, values: np.ndarray) -> "Trajectory":
+    def through(cls, t_grid: np.ndarray, values: np.ndarray) -> Trajectory:
         """Quintic interpolating spline through ``values`` (N,) at ``t_grid`` (N,) s (not-a-knot ends)."""
         return cls(make_interp_spline(np.asarray(t_grid, float), np.asarray(values, float), k=5))
 
@@ -145,11 +145,11 @@ class FrameState:
     a: np.ndarray
 
     @classmethod
-    def world(cls, n: int) -> "FrameState":
+    def world(cls, n: int) -> FrameState:
         z = np.zeros((n, 3))
         return cls(np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), z, z.copy(), z.copy(), z.copy(), z.copy())
 
-    def copy(self) -> "FrameState":
+    def copy(self) -> FrameState:
         return FrameState(self.R.copy(), self.omega.copy(), self.alpha.copy(), self.p.copy(), self.v.copy(),
                           self.a.copy())
 

@@ -239,6 +239,7 @@ import sys
 import time
 import zlib
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -251,8 +252,22 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 from bench.validation import records  # noqa: E402
 from bench.validation.independent_kinematics import (  # noqa: E402
-    Constant, Fix, Move, Rot, Tap, Trajectory, chain_positions, elementary, quat_exp,
-    quat_from_matrix, quat_multiply, rotation_angle_between, run_chain, smooth_bump, smooth_transition)
+    Constant,
+    Fix,
+    Move,
+    Rot,
+    Tap,
+    Trajectory,
+    chain_positions,
+    elementary,
+    quat_exp,
+    quat_from_matrix,
+    quat_multiply,
+    rotation_angle_between,
+    run_chain,
+    smooth_bump,
+    smooth_transition,
+)
 
 FAMILY = "independent"
 GRAVITY = 9.81                                   # m/s², as the common format's "+9.81 up at rest"
@@ -458,7 +473,7 @@ def _repetitions(rng: np.random.Generator, p: dict, t0: float) -> tuple[list, fl
 def _rep_profile(reps: list, t: np.ndarray) -> tuple[np.ndarray, list]:
     """Flexion (N,) rad and each repetition's 0..1 bump (list of (N,)) for a repetition schedule."""
     bumps = [smooth_bump(t, r["start"], r["descend"], r["end"], r["ascend"]) for r in reps]
-    flex = sum(r["peak"] * b for r, b in zip(reps, bumps))
+    flex = sum(r["peak"] * b for r, b in zip(reps, bumps, strict=True))
     return flex, bumps
 
 
@@ -611,13 +626,13 @@ def _planted_motion(p: dict, rng: np.random.Generator, body: Body, s: float, tg:
     # random phase, vanishing with the bump): what a functional axis can see, unlike the coupling
     a_rot, a_var = _draw(rng, p["cyclic_rotation_deg"]) * DEG, _draw(rng, p["cyclic_varus_deg"]) * DEG
     ph_r, ph_v = rng.uniform(0, 2 * np.pi, 2)
-    for r, b in zip(reps, bumps):
+    for r, b in zip(reps, bumps, strict=True):
         u = (tg - r["start"]) / (r["end"] - r["start"])
         rotation = rotation + a_rot * b * np.sin(2 * np.pi * u + ph_r)
         varus = varus + a_var * b * np.sin(2 * np.pi * u + ph_v)
 
     env = smooth_bump(tg, 3.0, 1.0, T - 1.0, 1.0)
-    rep_hz = 1.0 / float(np.mean([r2["start"] - r1["start"] for r1, r2 in zip(reps, reps[1:])]))
+    rep_hz = 1.0 / float(np.mean([r2["start"] - r1["start"] for r1, r2 in pairwise(reps)]))
     play_rot, play_var = _draw(rng, p["play_rotation_deg"]) * DEG, _draw(rng, p["play_varus_deg"]) * DEG
     if play_rot or play_var:
         rotation = rotation + play_rot * _play(rng, tg, p["play_band_hz"], rep_hz, None, env)
@@ -864,7 +879,7 @@ def _corrupt(rng: np.random.Generator, spec: SensorErrors, t: np.ndarray, gyr: n
     realised = {}
     out = {}
     for kind, true in (("acc", acc), ("gyr", gyr)):
-        g = lambda name: getattr(spec, f"{kind}_{name}")  # noqa: E731
+        g = lambda name, kind=kind: getattr(spec, f"{kind}_{name}")  # noqa: E731
         scale = rng.normal(0.0, g("scale"), 3)
         mis = rng.normal(0.0, g("misalignment"), (3, 3))
         np.fill_diagonal(mis, 0.0)

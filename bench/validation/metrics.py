@@ -6,6 +6,7 @@ Pure numpy; quaternions scalar-first, angles in degrees (the benchmark's edge).
 from __future__ import annotations
 
 import numpy as np
+
 from estimator import quaternion as qt
 
 ANGLES = ("flexion", "varus", "internal_rotation")
@@ -43,7 +44,8 @@ def remove_constant_rotations(q_est: np.ndarray, q_true: np.ndarray,
             break
 
     def residual(x):
-        model = qt.multiply(qt.multiply(qt.multiply(qt.from_rotvec(x[:3]), a), true_s), qt.multiply(b, qt.from_rotvec(x[3:])))
+        model = qt.multiply(qt.multiply(qt.multiply(qt.from_rotvec(x[:3]), a), true_s),
+                            qt.multiply(b, qt.from_rotvec(x[3:])))
         return qt.to_rotvec(qt.multiply(qt.conjugate(model), est_s)).ravel()
 
     x = np.zeros(6)

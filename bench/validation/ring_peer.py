@@ -252,7 +252,7 @@ def _cube_rotations() -> list[np.ndarray]:
     for perm in itertools.permutations(range(3)):
         for signs in itertools.product((1.0, -1.0), repeat=3):
             m = np.zeros((3, 3))
-            for row, (col, sgn) in enumerate(zip(perm, signs)):
+            for row, (col, sgn) in enumerate(zip(perm, signs, strict=True)):
                 m[row, col] = sgn
             if np.linalg.det(m) > 0:
                 out.append(_matrix_to_quat(m))
@@ -340,7 +340,7 @@ def ring_relative_orientation(time_s: np.ndarray, thigh_acc: np.ndarray, thigh_g
     time_s = np.asarray(time_s, float)
     arrays = [np.asarray(a, float) for a in (thigh_acc, thigh_gyr, shank_acc, shank_gyr)]
     n = time_s.shape[0]
-    for name, a in zip(("thigh_acc", "thigh_gyr", "shank_acc", "shank_gyr"), arrays):
+    for name, a in zip(("thigh_acc", "thigh_gyr", "shank_acc", "shank_gyr"), arrays, strict=True):
         if a.shape != (n, 3):
             raise ValueError(f"{name} has shape {a.shape}, expected ({n}, 3)")
         if not np.all(np.isfinite(a)):
@@ -485,7 +485,7 @@ def selfcheck() -> bool:
         q, info = ring_relative_orientation(t, acc_t, gyr_t, acc_s, gyr_s)
         late = t > 20.0
 
-        def gravity_angle(qq):
+        def gravity_angle(qq, acc_s=acc_s, acc_t=acc_t):
             v = _qnormalize(_qrotate(qq, acc_s))
             return np.rad2deg(np.arccos(np.clip(np.sum(v * _qnormalize(acc_t), axis=1), -1.0, 1.0)))
 

@@ -196,6 +196,7 @@ def _compose_env(tmp_path: Path) -> dict[str, str]:
 
 def test_compose_variant_postgres_redis_two_workers(engine, image, tmp_path):
     import yaml
+
     from tests.backend.service.test_docker_config import interpolate
 
     dot_env = _compose_env(tmp_path)

@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from estimator import quaternion as qt
-from estimator.alignment import (PhotoAlignment, SegmentTilts, long_axis_sensor, long_axis_world,
-                                 photo_segment_frame, standing_knee_angles, tilts_from_long_axis)
+from estimator.alignment import (
+    PhotoAlignment,
+    SegmentTilts,
+    long_axis_sensor,
+    long_axis_world,
+    photo_segment_frame,
+    standing_knee_angles,
+    tilts_from_long_axis,
+)
 from estimator.analysis import analyze
 from estimator.angles import knee_rotation
 from estimator.calibration import segment_frame_from_long_axis

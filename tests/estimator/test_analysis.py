@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from estimator.analysis import analyze
-from estimator.refinement import robust_principal_direction
 from estimator.recording import Recording, RecordingError
+from estimator.refinement import robust_principal_direction
 from estimator.simulate import simulate
 
 NAMES = ("flexion", "varus", "internal_rotation")
@@ -60,7 +60,7 @@ def test_angles_do_not_depend_on_how_a_sensor_is_strapped_on(segment, lunge):
                                          f"{segment}_gyr": getattr(rec, f"{segment}_gyr") @ rot.T})
     kin_turned = analyze(turned, "right")
     diff = angles(kin_turned) - angles(kin)
-    for name, r, m in zip(NAMES, rms(diff), np.max(np.abs(diff), axis=1)):
+    for name, r, m in zip(NAMES, rms(diff), np.max(np.abs(diff), axis=1), strict=True):
         assert r < 0.2 and m < 0.2, f"{segment} rotated: {name} changed by RMS {r:.3g}°, max {m:.3g}°"
     # and the identified axis turned with the sensor (v' = R v)
     axis = np.asarray(getattr(kin.quality, f"joint_axis_{segment}"))
@@ -104,7 +104,7 @@ def test_turning_walk_meets_the_accuracy_targets():
     assert len(sim.truth.body["turns_s"]) >= 3  # U-turns and 90° turns, the hard part
     err = rms(angles(analyze(sim.recording, "right")) - truth_angles(sim.truth))
     targets = (1.0, 1.5, 2.0)
-    assert np.all(err <= targets), dict(zip(NAMES, np.round(err, 3)))
+    assert np.all(err <= targets), dict(zip(NAMES, np.round(err, 3), strict=True))
 
 
 def test_standing_pose_gives_zero_angles(lunge):
@@ -115,7 +115,7 @@ def test_standing_pose_gives_zero_angles(lunge):
         assert window.sum() > 100
         assert np.all(truth_angles(tr)[:, window] == 0)
         worst = np.max(np.abs(angles(kin)[:, window]), axis=1)
-        assert np.all(worst < 0.5), f"{label}: max |angle| {dict(zip(NAMES, np.round(worst, 3)))}"
+        assert np.all(worst < 0.5), f"{label}: max |angle| {dict(zip(NAMES, np.round(worst, 3), strict=True))}"
 
 
 def test_two_sd_band_is_calibrated_over_recordings():
@@ -137,7 +137,7 @@ def test_two_sd_band_is_calibrated_over_recordings():
             two_sd.append(np.mean(err <= 2 * sds(kin), axis=1))
             half_width.append(np.median(2 * sds(kin), axis=1))
     two_sd, half_width = 100 * np.mean(two_sd, axis=0), np.max(half_width, axis=0)
-    report = {n: (round(a, 1), round(b, 2)) for n, a, b in zip(NAMES, two_sd, half_width)}
+    report = {n: (round(a, 1), round(b, 2)) for n, a, b in zip(NAMES, two_sd, half_width, strict=True)}
     assert np.all(two_sd >= 85.0), report
     assert np.all(half_width < 1.5), report
 
@@ -265,7 +265,7 @@ def test_robust_axis_is_closer_to_the_anatomical_axis_on_noise_free_knees():
             dt = float(np.mean(np.diff(tr.time_s)))
             r_a, r_b = qt.to_matrix(tr.q_world_thigh_sensor), qt.to_matrix(tr.q_world_shank_sensor)
 
-            def body_rate(q):
+            def body_rate(q, dt=dt):
                 dq = qt.multiply(qt.conjugate(q[:-1]), q[1:])
                 return 2.0 * dq[:, 1:] / dt
 
@@ -321,8 +321,8 @@ def test_a_rattling_sensor_is_detected_and_does_not_become_the_knee_axis():
     clean = analyze(sim.recording, side="right")
     assert not any(w.code == "sensor_vibration" for w in clean.quality.warnings), clean.quality.warnings
     kin = analyze(_rattle(sim.recording, sim.truth, "thigh", 5.0, 9.6), side="right")
-    assert any("thigh sensor" in w.text and "vibrates" in w.text and "9.6 Hz" in w.text for w in kin.quality.warnings), \
-        kin.quality.warnings
+    assert any("thigh sensor" in w.text and "vibrates" in w.text and "9.6 Hz" in w.text
+               for w in kin.quality.warnings), kin.quality.warnings
     assert any(w.code == "band_widened" for w in kin.quality.warnings)
     err = rms(angles(kin) - truth_angles(sim.truth))
     assert err[0] < 2.0 and err[1] < 1.5 and err[2] < 2.0, err

@@ -86,7 +86,7 @@ def test_flexion_axis_recovered_in_both_sensor_frames(name, runs):
     tr = sim.truth
     final = (kin.quality.joint_axis_thigh, kin.quality.joint_axis_shank)
     true = (tr.joint_axis_thigh_sensor, tr.joint_axis_shank_sensor)
-    for est, ref, seg in zip(final, true, ("thigh", "shank")):
+    for est, ref, seg in zip(final, true, ("thigh", "shank"), strict=True):
         assert abs(np.linalg.norm(est) - 1.0) < 1e-9
         err = _angle_up_to_sign_deg(est, ref)
         assert err < 1.0, f"{name} {seg} axis off by {err:.2f}°"
@@ -98,7 +98,7 @@ def test_flexion_axis_recovered_in_both_sensor_frames(name, runs):
     # it by 5–10° on the thigh in lunges and gait (seeds 0–2), which the refinement removes —
     # and resolve_relative_sign made the pair consistent (identify_joint alone gets it wrong in gait)
     ident, resolved = seen["identified"], seen["resolved"]
-    for est, ref in zip((ident.axis_thigh, ident.axis_shank), true):
+    for est, ref in zip((ident.axis_thigh, ident.axis_shank), true, strict=True):
         assert _angle_up_to_sign_deg(est, ref) < 15.0
     assert _sign(resolved.axis_thigh, true[0]) == _sign(resolved.axis_shank, true[1])
 

@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 
 from estimator.analysis import analyze
-from estimator.repetitions import (Cycle, cycle_metrics, cycle_statistics, gait_events, normalise, segment_repetitions,
-                                   segment_strides, shank_sagittal_rate, symmetry_index)
+from estimator.repetitions import (
+    Cycle,
+    cycle_metrics,
+    cycle_statistics,
+    gait_events,
+    normalise,
+    segment_repetitions,
+    segment_strides,
+    shank_sagittal_rate,
+    symmetry_index,
+)
 from estimator.simulate import simulate
 
 
@@ -25,7 +34,7 @@ def test_repetitions_match_the_simulation(task, seed, aborted):
     complete = [c for c in reps if c.complete]
     truth = sim.truth.repetitions_s
     assert len(complete) == len(truth) == (4 if aborted else 5)
-    for c, (a, b) in zip(complete, truth):
+    for c, (a, b) in zip(complete, truth, strict=True):
         assert abs(c.start_s - a) < 0.35 and abs(c.end_s - b) < 0.35, (c, a, b)
         true_peak = sim.truth.flexion_deg[(sim.truth.time_s >= a) & (sim.truth.time_s <= b)].max()
         assert abs(cycle_metrics(_angles(kin), c)["peak_flexion_deg"] - true_peak) < 2.0
@@ -155,7 +164,7 @@ def test_outlier_strides_are_flagged_with_the_reason():
     assert set(reasons) == {bumped.number, wide.number}, reasons
     assert "peak flexion" in reasons[bumped.number] or "flexion curve" in reasons[bumped.number]
     assert "uncertainty is ±30°" in reasons[wide.number]
-    assert all(c.number == f.number and c.start_index == f.start_index for c, f in zip(cycles, flagged))
+    assert all(c.number == f.number and c.start_index == f.start_index for c, f in zip(cycles, flagged, strict=True))
 
     # a band that is wide on every stride is the recording's, not one stride's
     everywhere = flag_outlier_cycles(kin.time_s, kin.flexion_deg, np.full_like(sd, 12.0), cycles)

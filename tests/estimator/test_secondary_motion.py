@@ -7,6 +7,8 @@ estimator is never tuned on it, these tests only check it)."""
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -142,10 +144,10 @@ def test_band_widens_out_of_the_calibrated_domain():
     assert np.all(outside >= s.out_of_domain_factor * inside - 1e-12)
     # up to misfit_max the fitted power law (its exponent may be 0 for an angle); beyond it every angle widens
     within = [angle_uncertainty(_inputs(misfit=m), model) for m in (0.1, 0.5 * s.misfit_max, s.misfit_max)]
-    for narrow, wide in zip(within, within[1:]):
+    for narrow, wide in pairwise(within):
         assert np.all(wide >= narrow)
     beyond = [within[-1]] + [angle_uncertainty(_inputs(misfit=m), model) for m in (2 * s.misfit_max, 6.4, 100.0)]
-    for narrow, wide in zip(beyond, beyond[1:]):
+    for narrow, wide in pairwise(beyond):
         assert np.all(wide > narrow)
 
 

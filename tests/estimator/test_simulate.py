@@ -185,7 +185,7 @@ def test_lunge_repetitions_and_ranges(lunge):
         assert 2.8 <= b - a <= 4.5
         sel = (tr.time_s >= a) & (tr.time_s <= b)
         assert 80.0 <= tr.flexion_deg[sel].max() <= 110.0
-    gaps = [b[0] - a[1] for a, b in zip(tr.repetitions_s[:-1], tr.repetitions_s[1:])]
+    gaps = [b[0] - a[1] for a, b in zip(tr.repetitions_s[:-1], tr.repetitions_s[1:], strict=True)]
     assert min(gaps) >= 0.9 and max(gaps) <= 2.1
     assert tr.repetitions_s[0][0] >= tr.standing_window_s[1]
     # between repetitions the subject stands still with a straight knee
@@ -223,7 +223,7 @@ def test_gait_heel_strikes_and_curve(gait):
     stride = np.diff(hs)
     assert 0.95 < np.median(stride) < 1.25 and stride.max() < 1.4
     assert np.std(stride) > 0.005  # stride-to-stride variability
-    strides = [(a, b) for a, b in zip(hs[5:-6], hs[6:-5])]
+    strides = [(a, b) for a, b in zip(hs[5:-6], hs[6:-5], strict=True)]
     peaks, at_hs = [], []
     for a, b in strides:
         sel = (tr.time_s >= a) & (tr.time_s < b)

@@ -127,7 +127,7 @@ def test_cov_relative_is_symmetric_positive_semidefinite(both):
 
 # ---------------------------------------------------------------------------------- against the truth
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _noise_free_lunge(rate_hz: float):
     """Noise-free lunge and analyze's pass-2 inputs with the *true* flexion axes and an axis σ driven by
     the true flexion: isolates the smoother from the joint identification.  The initial relative heading

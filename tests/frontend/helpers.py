@@ -82,7 +82,7 @@ class PageWatch:
     external_requests: list = field(default_factory=list)
     http_errors: list = field(default_factory=list)
 
-    def attach(self, page) -> "PageWatch":
+    def attach(self, page) -> PageWatch:
         page.genulab_watch = self          # wait_page names what the page said when it times out
         page.on("console", self._console)
         page.on("pageerror", lambda e: self.page_errors.append(str(e)))

@@ -171,5 +171,6 @@ def test_no_developer_words_on_any_page_or_in_the_pdf(service, watched_page, tmp
         assert not found, f"{where}: {found} in …{text[max(0, text.find(found[0]) - 120):text.find(found[0]) + 80]}…"
     for where in ("session", "pdf"):
         for zero in re.finditer(r"[-−]0\.0+(?!\d*[1-9])\b", seen[where]):
-            raise AssertionError(f"{where}: a negative zero in …{seen[where][max(0, zero.start() - 80):zero.end() + 20]}…")
+            context = seen[where][max(0, zero.start() - 80):zero.end() + 20]
+            raise AssertionError(f"{where}: a negative zero in …{context}…")
     assert not watch.page_errors and not watch.console_errors, (watch.page_errors, watch.console_errors)

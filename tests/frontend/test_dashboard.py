@@ -16,8 +16,16 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect
 
-from tests.frontend.helpers import PLOT_DATA_JS, PLOTS, PLOTS_DRAWN_JS, login, lunge_file, start_service, \
-    truth_peaks, wait_page
+from tests.frontend.helpers import (
+    PLOT_DATA_JS,
+    PLOTS,
+    PLOTS_DRAWN_JS,
+    login,
+    lunge_file,
+    start_service,
+    truth_peaks,
+    wait_page,
+)
 
 expect.set_options(timeout=30_000)
 
@@ -218,7 +226,7 @@ def test_login_upload_plots_repetitions_and_exclusion(service, watched_page, art
     view = api.get(f"/api/sessions/{sid}/cycles").json()
     peaks = _peaks_in_table(page)
     assert sorted(peaks) == [r["number"] for r in view["rows"]], (sorted(peaks), view["rows"])
-    for (number, shown), true_peak, row in zip(sorted(peaks.items()), truth, view["rows"]):
+    for (number, shown), true_peak, row in zip(sorted(peaks.items()), truth, view["rows"], strict=True):
         assert abs(shown - true_peak) <= 2.0, f"repetition {number}: shown {shown}°, truth {true_peak:.2f}°"
         assert abs(shown - row["peak_flexion_deg"]) <= 0.05 + 1e-9, (number, shown, row["peak_flexion_deg"])
     mean_before = _one_decimal(_foot(page, "cycles-mean"))

@@ -56,7 +56,7 @@ def test_xsens_pair_upload_with_thigh_and_shank_chosen(service, watched_page):
         "lis => lis.map(li => ({code: li.dataset.code, title: li.querySelector('strong').textContent, "
         "detail: li.querySelector('div').textContent, text: li.textContent}))")
     assert [i["code"] for i in items] == [w["code"] for w in api_session["warnings"]], items
-    for item, w in zip(items, api_session["warnings"]):
+    for item, w in zip(items, api_session["warnings"], strict=True):
         kind = table[w["code"]]
         # the full text, started as a sentence (issue 14.12: "the two sensors …" → "The two sensors …")
         assert item["title"] == kind["title"] and item["detail"] == w["text"][:1].upper() + w["text"][1:], (item, w)

@@ -5,13 +5,20 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel
 
-from backend.api.deps import (CSRF_COOKIE, SESSION_COOKIE, CurrentUser, DbDep, SettingsDep, client_address)
+from backend.api.deps import CSRF_COOKIE, SESSION_COOKIE, CurrentUser, DbDep, SettingsDep, client_address
 from backend.api.login_sockets import login_sockets
 from backend.api.schemas import ClinicOut, LoginIn, PasswordChangeIn, UserOut
 from backend.services import audit
-from backend.services.accounts import (AccountError, authenticate, change_password, csrf_token_for,
-                                       end_login_session, normalise_email, start_login_session,
-                                       user_for_token)
+from backend.services.accounts import (
+    AccountError,
+    authenticate,
+    change_password,
+    csrf_token_for,
+    end_login_session,
+    normalise_email,
+    start_login_session,
+    user_for_token,
+)
 
 router = APIRouter(tags=["auth"])
 

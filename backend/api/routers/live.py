@@ -15,8 +15,8 @@ import logging
 import shutil
 import threading
 import time
-from pathlib import Path
 from datetime import datetime
+from pathlib import Path
 from typing import Annotated, Any, Literal
 from urllib.parse import urlsplit
 
@@ -30,13 +30,23 @@ from backend.api.login_sockets import CLOSE_LOGGED_OUT, login_sockets
 from backend.api.routers.patients import get_patient_or_404
 from backend.api.schemas import Side, Task, WarningOut
 from backend.api.strict_input import SingleLine
-from backend.services import audit
-from backend.services.accounts import user_for_token
 from backend.db.engine import session_factory
 from backend.db.models import User, utcnow
-from backend.services.live import (MIN_STORE_S, STORED_KEPT_S, CaptureRequest, LiveCapture, LiveError,
-                                   LiveRegistry, available_ports, forget_stored_csv, port_patterns, store_capture,
-                                   usb_products)
+from backend.services import audit
+from backend.services.accounts import user_for_token
+from backend.services.live import (
+    MIN_STORE_S,
+    STORED_KEPT_S,
+    CaptureRequest,
+    LiveCapture,
+    LiveError,
+    LiveRegistry,
+    available_ports,
+    forget_stored_csv,
+    port_patterns,
+    store_capture,
+    usb_products,
+)
 from backend.services.live_shared import CLOSED, SharedCaptures, take_owner_lock
 from backend.services.sessions import warning_dicts
 
@@ -514,7 +524,7 @@ async def _deny(websocket: WebSocket, status: int, detail: str) -> None:
 
 
 @router.websocket("/live/{capture_id}/ws")
-async def live_ws(websocket: WebSocket, capture_id: str) -> None:
+async def live_ws(websocket: WebSocket, capture_id: str) -> None:  # noqa: C901 (issue 16: to be split into steps)
     """Pushes ``{"type": "preview", …}`` about 4 times a second (the decimated raw rows since the last
     message, the flexion preview of the last 10 s, a compact status), then ``{"type": "end", …}`` and
     closes (1000) when the capture has ended and everything was sent.  Authenticated by the session
@@ -586,7 +596,7 @@ async def live_ws(websocket: WebSocket, capture_id: str) -> None:
                     return
             try:
                 await asyncio.wait_for(gone.wait(), PUSH_INTERVAL_S)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
     except (WebSocketDisconnect, OSError, RuntimeError):     # the client went away mid-send
         pass

@@ -15,8 +15,7 @@ from backend.api.schemas import PatientDetail, PatientIn, PatientOut, SessionBri
 from backend.api.strict_input import SingleLine
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit
-from backend.services.sessions import (Staging, UploadRejected, create_session, parse_staged, warning_dicts,
-                                      write_staged)
+from backend.services.sessions import Staging, UploadRejected, create_session, parse_staged, warning_dicts, write_staged
 
 router = APIRouter(tags=["patients"])
 log = logging.getLogger("genulab.api")

@@ -20,8 +20,15 @@ from backend.api.deps import CurrentUser, DbDep, RowId, client_address
 from backend.api.routers.sessions import get_session_or_404
 from backend.db.models import Analysis, SessionAlignment, SessionPhoto
 from backend.services import audit
-from backend.services.photos import (PhotoRejected, current_alignment, current_photos, move_markers,
-                                     remove_alignment, save_alignment, store_photo)
+from backend.services.photos import (
+    PhotoRejected,
+    current_alignment,
+    current_photos,
+    move_markers,
+    remove_alignment,
+    save_alignment,
+    store_photo,
+)
 from backend.services.sessions import request_reanalysis, safe_filename
 
 router = APIRouter(tags=["photos"])

@@ -6,7 +6,6 @@ from __future__ import annotations
 import logging
 import tempfile
 from pathlib import Path
-
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response

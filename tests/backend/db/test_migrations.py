@@ -3,7 +3,7 @@ migrations convert what was stored before them (SQLite and PostgreSQL)."""
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -87,7 +87,7 @@ def _old_rows(url: str, lock: Path) -> dict:
     meta = MetaData()
     meta.reflect(engine)
     t = meta.tables
-    now = datetime(2026, 12, 1, tzinfo=timezone.utc)
+    now = datetime(2026, 12, 1, tzinfo=UTC)
     reader = [text for text, _ in READER_NOTES]
     estimator = [text for text, _ in ESTIMATOR_NOTES]
     coded_quality = [{"code": code, "text": text} for text, code in ESTIMATOR_NOTES[:2]]
@@ -134,7 +134,7 @@ def test_0005_gives_stored_warnings_their_codes_and_back(database_url, tmp_path)
     from backend.db.engine import _alembic_config, _migration_lock
 
     old = _old_rows(database_url, tmp_path / "m.lock")
-    engine, reader, estimator = old["engine"], old["reader"], old["estimator"]
+    engine, estimator = old["engine"], old["estimator"]
     before = _stored(engine)
     migrate(database_url, tmp_path / "m.lock")
     assert schema_is_current(database_url)
@@ -192,5 +192,5 @@ def test_0005_rules_give_todays_reader_texts_their_readers_codes(tmp_path):
     assert len(rec.warnings) == 2 and np.all(np.isfinite(rec.thigh_acc))
     for w in rec.warnings:
         assert m0005.classify(w.text, reader=True) == w.code, w
-    for text, code in READER_NOTES + ESTIMATOR_NOTES:
+    for _text, code in READER_NOTES + ESTIMATOR_NOTES:
         assert code in WARNING_KINDS, code

@@ -4,7 +4,6 @@ gap means, merging retransmissions and duplicates, master messages."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -151,7 +150,8 @@ def test_gap_rows_are_the_exact_mean():
     dq = qt.multiply(qt.conjugate(q[9]), q[13])
     assert np.allclose(qt.from_rotvec(g[9] * 4 / rate) * np.sign(dq[0]), dq, atol=1e-8)
     # the mean of a constant rate is the rate
-    arr2 = aw.SnapshotIntegrator(1, rate).run_array(np.tile([1.0, 2.0, 9.0], (30, 1)), np.tile([0.3, -0.2, 0.1], (30, 1)))
+    arr2 = aw.SnapshotIntegrator(1, rate).run_array(np.tile([1.0, 2.0, 9.0], (30, 1)),
+                                                    np.tile([0.3, -0.2, 0.1], (30, 1)))
     a2, g2, _ = aw.imu_from_snapshots(arr2["iq"][keep], arr2["status"][keep], arr2["iv"][keep], keep, rate)
     assert np.allclose(g2[9], [0.3, -0.2, 0.1], atol=1e-6) and np.allclose(a2[9], [1.0, 2.0, 9.0], atol=1e-3)
 

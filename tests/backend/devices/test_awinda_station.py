@@ -6,8 +6,7 @@ from __future__ import annotations
 import pytest
 
 from backend.devices import awinda as aw
-from backend.devices.awinda_station import (AwindaStation, MtwsNotConnected, NotAnAwindaMaster,
-                                            UncertainStepError)
+from backend.devices.awinda_station import AwindaStation, MtwsNotConnected, NotAnAwindaMaster, UncertainStepError
 from backend.devices.fake_device import FakeRig
 from backend.devices.serial_link import XbusLink
 from backend.devices.xbus import MID

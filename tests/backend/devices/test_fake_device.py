@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import struct
 import time
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -83,8 +84,8 @@ def test_mti_data_bytes(lunge):
             msgs = XbusParser().feed(frames[seg])
             pcs = [struct.unpack(">H", m.payload[3:5])[0] for m in msgs]
             stfs = [struct.unpack(">I", m.payload[8:12])[0] for m in msgs]
-            assert len(msgs) > 100 and all((b - a) % 65536 == 1 for a, b in zip(pcs, pcs[1:]))
-            assert all((b - a) % 2 ** 32 == 100 for a, b in zip(stfs, stfs[1:]))
+            assert len(msgs) > 100 and all((b - a) % 65536 == 1 for a, b in pairwise(pcs))
+            assert all((b - a) % 2 ** 32 == 100 for a, b in pairwise(stfs))
 
 
 def test_awinda_stream_bytes(lunge):

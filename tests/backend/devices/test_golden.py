@@ -116,7 +116,7 @@ def render_item(item: md.DataItem) -> list[str]:
     elif item.data_type.is_float:
         labels = LABELS.get(name, "X Y Z").split()
         assert len(labels) == len(v)
-        lines += [f"  {lab}:{go_g(x)}" for lab, x in zip(labels, v)]
+        lines += [f"  {lab}:{go_g(x)}" for lab, x in zip(labels, v, strict=True)]
     elif name == "UtcTime":
         lines.append("  " + rfc3339nano(v))
     elif name == "StatusWord":
@@ -124,7 +124,7 @@ def render_item(item: md.DataItem) -> list[str]:
     elif name == "StatusByte":
         lines.append(f"  {v:08b}")
     elif name == "GnssPvtData":
-        lines += [f"  {lab}:{v[key]}" for lab, key in zip(GO_PVT_LABELS, md._GNSS_PVT_FIELDS)]
+        lines += [f"  {lab}:{v[key]}" for lab, key in zip(GO_PVT_LABELS, md._GNSS_PVT_FIELDS, strict=True)]
     elif name == "GnssSatInfo":
         lines += [f"  ITOW:{v['itow']}", f"  NumSVS:{v['numsvs']}", f"  Res1:{v['res1']}", f"  Res2:{v['res2']}",
                   f"  Res3:{v['res3']}"]
@@ -174,11 +174,11 @@ def test_mtdata2_decodes_match_output_golden_item_by_item(n):
     golden = golden_blocks(DATA / n / "output.golden")
     assert len(golden) == len(messages) == 100
     compared = 0
-    for k, (msg, want) in enumerate(zip(messages, golden)):
+    for k, (msg, want) in enumerate(zip(messages, golden, strict=True)):
         items = md.decode_mtdata2(msg.payload)
         got = [render_item(it) for it in items]
         assert len(got) == len(want), f"message {k}: {len(got)} items, golden has {len(want)}"
-        for it, g, w in zip(items, got, want):
+        for it, g, w in zip(items, got, want, strict=True):
             assert g == w, f"message {k} (byte offset {msg.offset}), {it.name} at payload byte {it.offset}"
             compared += 1
     assert compared > 1000

@@ -101,7 +101,7 @@ def test_property_float_round_trip_is_the_format_quantisation(fmt, values):
     assert back == tuple(_expected(v, fmt) for v in values)
     if fmt in FIXED_RANGE:
         lsb = 2.0 ** -(20 if fmt == NumberFormat.FP1220 else 32)
-        assert all(abs(b - v) <= lsb / 2 for b, v in zip(back, values))
+        assert all(abs(b - v) <= lsb / 2 for b, v in zip(back, values, strict=True))
     # decoding is exact: re-encoding the decoded values gives the same bytes
     assert md.encode_floats(back, fmt) == md.encode_floats(values, fmt)
 
@@ -145,7 +145,7 @@ def test_property_payload_round_trip(packets):
     payload = md.encode_mtdata2(packets)
     got = md.decode_mtdata2(payload)
     assert [g.xdi for g in got] == [x for x, _ in packets]
-    for g, (xdi, v) in zip(got, packets):
+    for g, (xdi, v) in zip(got, packets, strict=True):
         t = md.data_type(xdi)
         if t.is_float:
             fmt = NumberFormat(xdi & 3)

@@ -8,8 +8,7 @@ import pytest
 
 from backend.devices import mtdata2 as md
 from backend.devices.fake_device import FakeRig
-from backend.devices.mti import (ConfigurationMismatch, Mti, check_applied, decode_sample,
-                                 output_configuration)
+from backend.devices.mti import ConfigurationMismatch, Mti, check_applied, decode_sample, output_configuration
 from backend.devices.serial_link import DeviceReplyError, XbusLink
 from backend.devices.xbus import MID, encode_output_configuration
 

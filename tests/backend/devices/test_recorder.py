@@ -9,6 +9,7 @@ which the recorder must report.
 from __future__ import annotations
 
 import time
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -88,7 +89,7 @@ def test_mti_pair_records_20_s_exactly(lunge, tmp_path):
     assert np.array_equal(idx["thigh"], idx["shank"])
     back = read_session_csv(out)
     assert back.n_samples == 2000 and back.warnings == ()
-    for seg, raw in zip(SEGMENTS, r.raw_paths):
+    for seg, raw in zip(SEGMENTS, r.raw_paths, strict=True):
         res = scan(raw.read_bytes())
         assert res.dropped_bytes == 0 and res.truncated is None
         mids = [m.mid for m in res.messages]
@@ -97,7 +98,7 @@ def test_mti_pair_records_20_s_exactly(lunge, tmp_path):
         assert mids.count(MID.MT_DATA2) >= 2000 and mids[-1] == MID.GOTO_CONFIG_ACK
         if seg == "shank":                          # its SampleTimeFine wrapped at 2**32 during the recording
             stf = [int.from_bytes(m.payload[8:12], "big") for m in res.messages if m.mid == MID.MT_DATA2]
-            assert any(b < a for a, b in zip(stf, stf[1:]))
+            assert any(b < a for a, b in pairwise(stf))
 
 
 def test_mti_pair_with_loss_and_corruption(lunge, tmp_path):

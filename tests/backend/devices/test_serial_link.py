@@ -10,8 +10,17 @@ import types
 import pytest
 
 from backend.devices.fake_device import FakeRig
-from backend.devices.serial_link import (BAUD_RATES, BaudRateNotFound, DeviceReplyError, LinkTimeout, PortOpenError,
-                                         XbusLink, find_xsens_ports, is_xsens_usb, wants_flow_control)
+from backend.devices.serial_link import (
+    BAUD_RATES,
+    BaudRateNotFound,
+    DeviceReplyError,
+    LinkTimeout,
+    PortOpenError,
+    XbusLink,
+    find_xsens_ports,
+    is_xsens_usb,
+    wants_flow_control,
+)
 from backend.devices.xbus import MID, decode_device_id
 
 pytestmark = pytest.mark.usefixtures("time_limit")

@@ -9,11 +9,28 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from backend.devices.xbus import (MID, Configuration, DeviceConfiguration, Message, XbusError, XbusParser,
-                                  decode_configuration, decode_device_id, decode_error, decode_firmware_rev,
-                                  decode_frame, decode_product_code, encode_configuration, encode_frame,
-                                  error_text, format_device_id, mid_name, parse_device_id, rate_from_period_guess,
-                                  scan)
+from backend.devices.xbus import (
+    MID,
+    Configuration,
+    DeviceConfiguration,
+    Message,
+    XbusError,
+    XbusParser,
+    decode_configuration,
+    decode_device_id,
+    decode_error,
+    decode_firmware_rev,
+    decode_frame,
+    decode_product_code,
+    encode_configuration,
+    encode_frame,
+    error_text,
+    format_device_id,
+    mid_name,
+    parse_device_id,
+    rate_from_period_guess,
+    scan,
+)
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "xsens-go" / "testdata"
 

@@ -14,8 +14,16 @@ from hypothesis import strategies as st
 from backend.devices import awinda as aw
 from backend.devices.xbus import MID, encode_frame, scan
 from backend.formats.errors import FormatError
-from backend.formats.mtb import (DEFAULT_SHANK_ID, DEFAULT_THIGH_ID, encode_awinda_log, encode_mti_log, encode_mtb,
-                                 parse_mtb, read_mtb, write_mtb)
+from backend.formats.mtb import (
+    DEFAULT_SHANK_ID,
+    DEFAULT_THIGH_ID,
+    encode_awinda_log,
+    encode_mtb,
+    encode_mti_log,
+    parse_mtb,
+    read_mtb,
+    write_mtb,
+)
 from estimator.simulate import simulate
 from estimator.warning_codes import AnalysisWarning as W
 
@@ -274,7 +282,7 @@ def test_not_xbus():
                                           r"xsens-txt\)"):
         read_mtb(b"// Start Time: Unknown\nPacketCounter\tAcc_X\n1\t0.1\n")
     with pytest.raises(FormatError, match="text file"):
-        read_mtb("time_s,thigh_acc_x\n0,1\n".encode())
+        read_mtb(b"time_s,thigh_acc_x\n0,1\n")
 
 
 def test_truncated_log(lunge):

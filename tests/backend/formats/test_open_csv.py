@@ -13,8 +13,14 @@ import pytest
 
 from backend.formats import open_csv
 from backend.formats.errors import FormatError
-from backend.formats.open_csv import (COLUMNS, TRUTH_COLUMNS, read_session_csv, read_truth_csv,
-                                      write_session_csv, write_truth_csv)
+from backend.formats.open_csv import (
+    COLUMNS,
+    TRUTH_COLUMNS,
+    read_session_csv,
+    read_truth_csv,
+    write_session_csv,
+    write_truth_csv,
+)
 from estimator.recording import Recording
 from estimator.warning_codes import AnalysisWarning as W
 

@@ -3,7 +3,7 @@ UTC columns or Start Time header, the .mtb Configuration; None (shown as "Upload
 
 from __future__ import annotations
 
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
 
 from backend.formats.detect import read_recording
@@ -12,7 +12,7 @@ from backend.formats.start_time import configuration_time, dot_start_time, parse
 XSENS = Path(__file__).resolve().parents[2] / "data" / "xsens"
 DOT = XSENS / "xsens-dot"
 MTW = XSENS / "opensim-core"
-UTC = timezone.utc
+UTC = UTC
 
 
 def test_dot_start_time_with_its_zone_is_read_in_utc():

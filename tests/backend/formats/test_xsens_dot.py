@@ -1,5 +1,6 @@
-"""Xsens DOT CSV: the real pairs (sensor-fusion and rate-quantities modes), the reconstruction of specific force and angular rate from a synthetic DOT
-file with a known rotation, pairing on the synchronised clock, holes, bad input."""
+"""Xsens DOT CSV: the real pairs (sensor-fusion and rate-quantities modes), the reconstruction of specific force
+and angular rate from a synthetic DOT file with a known rotation, pairing on the synchronised clock, holes, bad
+input."""
 
 from __future__ import annotations
 

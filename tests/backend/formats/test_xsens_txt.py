@@ -391,7 +391,8 @@ def test_not_an_xsens_export(tmp_path, make, words):
 @pytest.mark.parametrize("edit, words, line", [
     (lambda ex: ex.rows[10].__setitem__(ex.col("Acc_Y"), "9.1.2"), "not a number: '9.1.2'", 17),
     (lambda ex: ex.rows[10].__setitem__(ex.col("PacketCounter"), ""), "packet counter has no value", 17),
-    (lambda ex: ex.rows[10].__setitem__(ex.col("PacketCounter"), "03592"), "PacketCounter 3592 repeats .also on line 16", 17),
+    (lambda ex: ex.rows[10].__setitem__(ex.col("PacketCounter"), "03592"),
+     "PacketCounter 3592 repeats .also on line 16", 17),
     (lambda ex: ex.rows.__setitem__(10, ex.rows[10][:5]), "row has 5 fields", 17),
     (lambda ex: ex.rows.__setitem__(slice(10, 12), [ex.rows[11], ex.rows[10]]), "3593 follows 3594 on line 17", 18),
     (lambda ex: ex.rows[10].__setitem__(ex.col("Gyr_X"), "inf"), "infinite value", 17),

@@ -53,13 +53,13 @@ class Export:
         j = self.col(name)
         return [r[j] for r in self.rows]
 
-    def set_column(self, name: str, values) -> "Export":
+    def set_column(self, name: str, values) -> Export:
         j = self.col(name)
-        for r, v in zip(self.rows, values):
+        for r, v in zip(self.rows, values, strict=True):
             r[j] = v
         return self
 
-    def drop_columns(self, prefixes: tuple[str, ...]) -> "Export":
+    def drop_columns(self, prefixes: tuple[str, ...]) -> Export:
         keep = [j for j, n in enumerate(self.names) if not n.startswith(prefixes)]
         self.names = [self.names[j] for j in keep]
         self.rows = [[r[j] for j in keep] for r in self.rows]

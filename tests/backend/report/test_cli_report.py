@@ -65,10 +65,11 @@ def test_report_from_a_file_prints_the_estimators_numbers(session_csv, tmp_path)
 
     for row in stats.rows:
         status = "excluded" if row["number"] == 3 else "included"
-        line = " ".join([str(row["number"]), *(p(row[m], d) for m, d in zip(METRICS, digits)), status])
+        line = " ".join([str(row["number"]), *(p(row[m], d) for m, d in zip(METRICS, digits, strict=True)), status])
         assert line in printed_lines, line
-    assert ("Mean (n=3) " + " ".join(p(stats.mean[m], d) for m, d in zip(METRICS, digits))) in printed_lines
-    assert ("SD " + " ".join(p(stats.sd[m], d) for m, d in zip(METRICS, digits))) in printed_lines
+    mean_line = "Mean (n=3) " + " ".join(p(stats.mean[m], d) for m, d in zip(METRICS, digits, strict=True))
+    assert mean_line in printed_lines
+    assert ("SD " + " ".join(p(stats.sd[m], d) for m, d in zip(METRICS, digits, strict=True))) in printed_lines
     embedded, missing = font_embedding(pdf)
     assert embedded and not missing
 

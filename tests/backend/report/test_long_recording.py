@@ -87,7 +87,7 @@ def test_a_long_recordings_figures_and_table_are_bounded(long_input, monkeypatch
     assert n_strides > 6000 and long_input.n_samples == 720_000
     ctx = render.build_context(long_input)
     assert len(drawn) == 2              # the angles over time and the strides at 0–100 %
-    for (points, artists), name in zip(drawn, ("angle curves", "strides")):
+    for (points, artists), name in zip(drawn, ("angle curves", "strides"), strict=True):
         assert points <= MAX_POINTS_PER_FIGURE, f"{name}: {points} points drawn for a {HOURS:g} h recording"
         assert artists <= MAX_ARTISTS_PER_FIGURE, f"{name}: {artists} artists drawn for a {HOURS:g} h recording"
 

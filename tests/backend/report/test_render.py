@@ -60,7 +60,7 @@ def test_photo_alignment_prints_both_thumbnails(lunge, tmp_path):
     (_, head), = find(pdf, "Knee angles over time")
     assert all(im["bottom"] < head["top"] for im in images)
     img = render_page(pdf, 1, 72, tmp_path)
-    for im, rgb in zip(sorted(images, key=lambda i: i["x0"]), ((0, 158, 115), (204, 121, 167))):
+    for im, rgb in zip(sorted(images, key=lambda i: i["x0"]), ((0, 158, 115), (204, 121, 167)), strict=True):
         crop = img[int(im["top"]) + 2:int(im["bottom"]) - 2, int(im["x0"]) + 2:int(im["x1"]) - 2]
         assert (np.abs(crop.astype(int) - rgb).max(axis=-1) < 30).mean() > 0.5
 

@@ -14,8 +14,7 @@ from pypdf import PdfReader
 
 from estimator import __version__ as estimator_version
 from tests.backend.report.conftest import CLINIC_A
-from tests.backend.report.pdfcheck import (colour_mask, find, font_embedding, lines, pages_text, printed,
-                                           render_page)
+from tests.backend.report.pdfcheck import colour_mask, find, font_embedding, lines, pages_text, printed, render_page
 from tests.backend.service.harness import Api
 
 NAME = "Erika Mustermann"
@@ -72,8 +71,9 @@ def _check_table(pdf: bytes, view: dict) -> None:
         expected = _row_line(row, metrics)
         assert expected in printed_lines, f"row {row['number']}: {expected!r} not in the PDF"
     digits = [2 if m == "duration_s" else 1 for m in metrics]
-    mean = f"Mean (n={len(view['included'])}) " + " ".join(printed(view["mean"][m], d) for m, d in zip(metrics, digits))
-    sd = "SD " + " ".join(printed(view["sd"][m], d) for m, d in zip(metrics, digits))
+    mean = f"Mean (n={len(view['included'])}) " + " ".join(printed(view["mean"][m], d)
+                                                         for m, d in zip(metrics, digits, strict=True))
+    sd = "SD " + " ".join(printed(view["sd"][m], d) for m, d in zip(metrics, digits, strict=True))
     assert mean in printed_lines, mean
     assert sd in printed_lines, sd
 
@@ -101,7 +101,8 @@ def test_report_prints_the_apis_numbers(case, carla: Api, report_server):
         assert expected in first, expected
     everything = "\n".join(texts)
     assert case["note"] in everything
-    assert "Signature" in everything and "Report generated" in everything and f"genulab {estimator_version}" in everything
+    assert "Signature" in everything and "Report generated" in everything
+    assert f"genulab {estimator_version}" in everything
 
     _check_table(pdf, view)
     row2 = [ln for ln in lines(pdf) if ln.startswith("2 ") and ln.endswith("excluded")]

@@ -75,7 +75,7 @@ class Server(Process):
         super().__init__(["serve", "--host", "127.0.0.1", "--port", str(self.port), *extra_args], env,
                          data_dir.parent / f"serve-{self.port}.log")
 
-    def wait_ready(self, timeout: float = 120) -> "Server":
+    def wait_ready(self, timeout: float = 120) -> Server:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if not self.alive():

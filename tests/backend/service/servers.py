@@ -114,12 +114,12 @@ class PostgresCluster:
         return subprocess.run([*self.as_user, *cmd], cwd=self.root, capture_output=True, text=True,
                               timeout=timeout, env={**os.environ, "LC_ALL": "C", "LANG": "C"})
 
-    def start(self) -> "PostgresCluster":
+    def start(self) -> PostgresCluster:
         r = self._run(os.path.join(self.bindir, "initdb"), "-D", str(self.data), "-U", PG_USER, "--auth=trust",
                       "-E", "UTF8", "--no-sync", "--no-instructions")
         if r.returncode != 0:
             raise RuntimeError(f"initdb failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")
-        for attempt in range(5):      # a free port can be taken by someone else before postgres binds it
+        for _attempt in range(5):      # a free port can be taken by someone else before postgres binds it
             self.port = free_port()
             opts = (f"-c listen_addresses=127.0.0.1 -p {self.port} -k {self.sock} -c fsync=off "
                     f"-c synchronous_commit=off -c full_page_writes=off -c max_connections=200")
@@ -169,10 +169,10 @@ class RedisServer:
         self.port = 0
         self._numbers = itertools.count(0)
 
-    def start(self, timeout: float = 30) -> "RedisServer":
+    def start(self, timeout: float = 30) -> RedisServer:
         import redis
 
-        for attempt in range(5):
+        for _attempt in range(5):
             self.port = free_port()
             self.proc = subprocess.Popen(
                 [self.binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",

@@ -6,6 +6,7 @@ import hashlib
 import subprocess
 import sys
 
+import httpx
 import numpy as np
 import pytest
 
@@ -181,7 +182,7 @@ def test_password_change(sqlite_server):
     assert ok.status_code == 204
     assert api.get("/api/me").status_code == 200              # this browser stays logged in
     assert other.get("/api/me").status_code == 401            # every other one is logged out
-    with pytest.raises(Exception):
+    with pytest.raises(httpx.HTTPStatusError, match="401"):
         Api(sqlite_server.base_url).login("dave@clinic-a.example", "first-password")
     Api(sqlite_server.base_url).login("dave@clinic-a.example", "second-password")
     del service_env

@@ -53,9 +53,10 @@ def test_lunge_repetitions_exclusion_and_comparison(alice: Api, bob: Api, tmp_pa
 
     cmp = alice.get(f"/api/patients/{pid}/comparison", params={"task": "lunge"}).json()
     assert cmp["right"]["session_id"] == sid_r and cmp["left"]["session_id"] == sid_l
-    r, l = cmp["right"]["mean"]["peak_flexion_deg"], cmp["left"]["mean"]["peak_flexion_deg"]
-    assert cmp["symmetry_index_pct"]["peak_flexion_deg"] == pytest.approx(100 * (r - l) / (0.5 * (r + l)), abs=0.01)
-    assert cmp["difference_right_minus_left"]["peak_flexion_deg"] == pytest.approx(r - l, abs=1e-3)
+    right, left = cmp["right"]["mean"]["peak_flexion_deg"], cmp["left"]["mean"]["peak_flexion_deg"]
+    assert cmp["symmetry_index_pct"]["peak_flexion_deg"] == pytest.approx(
+        100 * (right - left) / (0.5 * (right + left)), abs=0.01)
+    assert cmp["difference_right_minus_left"]["peak_flexion_deg"] == pytest.approx(right - left, abs=1e-3)
     assert "varus_at_peak_flexion_deg" not in cmp["symmetry_index_pct"]        # signed: difference only
     assert bob.get(f"/api/patients/{pid}/comparison", params={"task": "lunge"}).status_code == 404
 

@@ -123,7 +123,7 @@ def test_scale_out_settings(compose, monkeypatch):
 
     queue = make_url(api.queue_url)
     assert queue.drivername == "redis" and queue.host == "redis"
-    from backend.jobs import build_huey          # accepts the URL (no connection is made here)
+    from backend.jobs import build_huey  # accepts the URL (no connection is made here)
     assert type(build_huey(api)).__name__ == "RedisHuey"
 
 

@@ -15,7 +15,14 @@ pytest.register_assert_rewrite("tests.backend.service.servers")
 from tests.backend.service.conftest import CLINIC_A  # noqa: E402
 from tests.backend.service.harness import Api, Server, service_env  # noqa: E402
 from tests.backend.service.servers import (  # noqa: E402
-    ScaleOut, add_user, analysis_rows, assert_angles_equal_cli, stop_all, wait_for, worker_pid)
+    ScaleOut,
+    add_user,
+    analysis_rows,
+    assert_angles_equal_cli,
+    stop_all,
+    wait_for,
+    worker_pid,
+)
 
 pytest_plugins = ["tests.backend.service.servers"]      # the PostgreSQL and Redis fixtures
 
@@ -294,7 +301,7 @@ def test_corrupt_upload_beside_good_ones_disturbs_nothing(setup, request, lunge_
         assert name in msg and needle.lower() in msg.lower(), (name, msg)
 
     sessions = {}
-    for name, content in good.items():
+    for name in good:
         r = results[name]
         assert not isinstance(r, Exception), r
         assert r.status_code == 201, (name, r.text)

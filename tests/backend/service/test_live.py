@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from backend.formats.open_csv import write_session_csv
@@ -197,7 +197,7 @@ def test_live_capture_previews_then_becomes_an_analysed_session(live, lunge, ali
                     r = alice.post(f"/api/live/{cid}/stop")
                     assert r.status_code == 201, r.text
                     stored = r.json()
-            with pytest.raises(Exception):        # closed by the server after "end"
+            with pytest.raises(ConnectionClosed):        # closed by the server after "end"
                 ws.recv(timeout=5)
     finally:
         if stored is None:

@@ -134,7 +134,7 @@ if os.environ.get(URL_ENV):             # loaded by `schemathesis run` as its ho
         return "surrogate" if alphabet is _SURROGATE else "nul" if alphabet is _CONTROL else "control"
 
     @schemathesis.hook
-    def map_case(context, case):
+    def map_case(context, case):  # noqa: C901 (issue 16: to be split into steps)
         if _rng.random() < 0.5:
             return case
         choices = []            # (location, key or path, current value)

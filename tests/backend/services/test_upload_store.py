@@ -8,14 +8,13 @@ import hashlib
 import io
 import os
 import tracemalloc
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import pytest
 from sqlalchemy import delete, func, select, update
 
 from backend.db.engine import migrate, session_factory
 from backend.db.models import Clinic, Patient, RecordingSession, UploadFile, UploadFileChunk
-from backend.services import upload_store
 from backend.services.upload_store import CHUNK_BYTES, StoredFileDamaged, copy_file, store_file
 
 pytest_plugins = ["tests.backend.service.servers"]
@@ -39,7 +38,7 @@ def _session_id(db) -> int:
     db.flush()
     sess = RecordingSession(clinic_id=clinic.id, patient_id=patient.id, format="csv", side="right",
                             task="lunge", sampling_rate_hz=100.0, duration_s=1.0, n_samples=100,
-                            recorded_at=datetime(2026, 1, 1, tzinfo=timezone.utc))
+                            recorded_at=datetime(2026, 1, 1, tzinfo=UTC))
     db.add(sess)
     db.flush()
     return sess.id

@@ -4,10 +4,10 @@ Revision ID: 0001
 Revises: 
 Create Date: 2026-12-14
 """
-from alembic import op
 import sqlalchemy as sa
-import backend.db.models
+from alembic import op
 
+import backend.db.models
 
 revision = '0001'
 down_revision = None

@@ -4,8 +4,8 @@ Revision ID: 0004
 Revises: 0003
 Create Date: 2026-12-15
 """
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
 from backend.db.models import UTC
 

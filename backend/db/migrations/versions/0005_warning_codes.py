@@ -13,8 +13,8 @@ Create Date: 2026-12-19
 """
 import re
 
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
 revision = '0005'
 down_revision = '0004'

@@ -4,8 +4,8 @@ Revision ID: 0006
 Revises: 0005
 Create Date: 2026-12-25
 """
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
 from backend.db.models import UTC
 
