@@ -508,8 +508,10 @@ def _nb_measure(k, p, state, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga,
 # re-runs the forward filter over one segment at a time from its checkpoint.  The re-run executes exactly the
 # same arithmetic on the same inputs, so the result is bit-identical to storing every P (one extra forward
 # pass, about a third of the smoother's time); memory per node is the 14-float state and the 3×3 relative
-# covariance.
+# covariance.  A recording of at most STORE_ALL_NODES nodes (27 min at 40 Hz nodes: 75 MB of P) is one
+# segment whose P are kept from the only forward pass, so short recordings pay no time for this.
 SEGMENT_NODES = 2048
+STORE_ALL_NODES = 1 << 16
 
 
 @numba.njit(cache=True)
@@ -528,15 +530,62 @@ def _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b,
 
 
 @numba.njit(cache=True)
+def _nb_rts_step(k, st, pk, ps, smoothed, dt, inc_a, inc_b, noise_a, noise_b, bias_walk, diff):
+    """One backward RTS step at node k from its filtered state ``st`` and P_{k|k} ``pk`` and the smoothed
+    node k+1 (``smoothed[k + 1]``, ``ps`` = P^s_{k+1}): writes ``smoothed[k]``, returns P^s_k.  ``diff`` is
+    scratch (12,)."""
+    qp_a, qp_b = _nb_propagate(inc_a[k + 1], inc_b[k + 1], dt, st[0:4], st[4:8], st[8:11], st[11:14])
+    ra = _nb_matrix(st[0:4])
+    rb = _nb_matrix(st[4:8])
+    fp = _nb_f_times(pk, ra, rb, dt)
+    p_pred = _nb_predict_cov_from_fp(fp, ra, rb, dt, noise_a[k + 1], noise_b[k + 1], bias_walk)
+    c = _nb_cholesky_solve(p_pred, fp).T  # P_{k|k} Fᵀ P_{k+1|k}⁻¹ (P_pred symmetric)
+    diff[0:3] = _nb_log(_nb_qmul(smoothed[k + 1, 0:4], _nb_conj(qp_a)))
+    diff[3:6] = _nb_log(_nb_qmul(smoothed[k + 1, 4:8], _nb_conj(qp_b)))
+    diff[6:12] = smoothed[k + 1, 8:14] - st[8:14]
+    dx = np.zeros(N_STATE)
+    for i in range(N_STATE):
+        acc = 0.0
+        for jj in range(N_STATE):
+            acc += c[i, jj] * diff[jj]
+        dx[i] = acc
+    smoothed[k, 0:4] = _nb_normalize(_nb_qmul(_nb_exp(dx[0:3]), st[0:4]))
+    smoothed[k, 4:8] = _nb_normalize(_nb_qmul(_nb_exp(dx[3:6]), st[4:8]))
+    smoothed[k, 8:14] = st[8:14] + dx[6:12]
+    # P^s_k = P_{k|k} + C (P^s_{k+1} − P_{k+1|k}) Cᵀ
+    d = ps - p_pred
+    cd = np.zeros((N_STATE, N_STATE))
+    for i in range(N_STATE):
+        for jj in range(N_STATE):
+            acc = 0.0
+            for inner in range(N_STATE):
+                acc += c[i, inner] * d[inner, jj]
+            cd[i, jj] = acc
+    out = pk.copy()
+    for i in range(N_STATE):
+        for jj in range(i, N_STATE):
+            acc = 0.0
+            for inner in range(N_STATE):
+                acc += cd[i, inner] * c[jj, inner]
+            out[i, jj] += acc
+            if jj != i:
+                out[jj, i] = out[i, jj]
+    return out
+
+
+@numba.njit(cache=True)
 def _nb_smooth(dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s_ga, s_gb, s_jca, s_axis,
                noise_a, noise_b, bias_walk, q0_a, q0_b, b0_a, b0_b, p0, seg):
     n = inc_a.shape[0]
+    seg = max(1, min(seg, n))
     n_seg = (n + seg - 1) // seg
     # checkpoint j: the filtered state and P at node j·seg − 1 (j = 0: the prior), from which the filter
     # resumes at node j·seg
     ck_state = np.empty((n_seg, 14))
     ck_p = np.empty((n_seg, N_STATE, N_STATE))
     smoothed = np.empty((n, 14))  # the filtered states first (q_a, q_b, b_a, b_b after the updates at k)
+    seg_states = np.empty((seg, 14))
+    pf = np.empty((seg, N_STATE, N_STATE))     # P_{k|k} of the segment being smoothed
     state = np.empty(14)
     state[0:4] = _nb_normalize(q0_a)
     state[4:8] = _nb_normalize(q0_b)
@@ -550,69 +599,39 @@ def _nb_smooth(dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b, s
         p = _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b,
                             s_ga, s_gb, s_jca, s_axis, noise_a, noise_b, bias_walk)
         smoothed[k] = state
+        if n_seg == 1:                         # one segment: keep its P now, no second forward pass
+            seg_states[k] = state
+            pf[k] = p
 
     cov_rel = np.empty((n, 3, 3))
-    seg_states = np.empty((seg, 14))
-    pf = np.empty((seg, N_STATE, N_STATE))     # P_{k|k} of the segment being smoothed
     ps = p.copy()                              # P^s_{n−1} = P_{n−1|n−1}
     cov_rel[n - 1] = ps[3:6, 3:6] + ps[0:3, 0:3] - ps[0:3, 3:6] - ps[3:6, 0:3]
     diff = np.empty(N_STATE)
     for j in range(n_seg - 1, -1, -1):
         k0 = j * seg
         k1 = min(n, k0 + seg)
-        state[:] = ck_state[j]
-        p = ck_p[j].copy()
-        for k in range(k0, k1):                # the forward filter again, from the checkpoint
-            p = _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b,
-                                s_ga, s_gb, s_jca, s_axis, noise_a, noise_b, bias_walk)
-            seg_states[k - k0] = state
-            pf[k - k0] = p
+        if n_seg > 1:
+            state[:] = ck_state[j]
+            p = ck_p[j].copy()
+            for k in range(k0, k1):            # the forward filter again, from the checkpoint
+                p = _nb_filter_step(k, state, p, dt, inc_a, inc_b, grav_a, grav_b, jca_a, jca_b, axis_a, axis_b,
+                                    s_ga, s_gb, s_jca, s_axis, noise_a, noise_b, bias_walk)
+                seg_states[k - k0] = state
+                pf[k - k0] = p
         for k in range(min(k1, n - 1) - 1, k0 - 1, -1):
-            st = seg_states[k - k0]
-            pk = pf[k - k0]
-            qp_a, qp_b = _nb_propagate(inc_a[k + 1], inc_b[k + 1], dt, st[0:4], st[4:8], st[8:11], st[11:14])
-            ra = _nb_matrix(st[0:4])
-            rb = _nb_matrix(st[4:8])
-            fp = _nb_f_times(pk, ra, rb, dt)
-            p_pred = _nb_predict_cov_from_fp(fp, ra, rb, dt, noise_a[k + 1], noise_b[k + 1], bias_walk)
-            c = _nb_cholesky_solve(p_pred, fp).T  # P_{k|k} Fᵀ P_{k+1|k}⁻¹ (P_pred symmetric)
-            diff[0:3] = _nb_log(_nb_qmul(smoothed[k + 1, 0:4], _nb_conj(qp_a)))
-            diff[3:6] = _nb_log(_nb_qmul(smoothed[k + 1, 4:8], _nb_conj(qp_b)))
-            diff[6:12] = smoothed[k + 1, 8:14] - st[8:14]
-            dx = np.zeros(N_STATE)
-            for i in range(N_STATE):
-                acc = 0.0
-                for jj in range(N_STATE):
-                    acc += c[i, jj] * diff[jj]
-                dx[i] = acc
-            smoothed[k, 0:4] = _nb_normalize(_nb_qmul(_nb_exp(dx[0:3]), st[0:4]))
-            smoothed[k, 4:8] = _nb_normalize(_nb_qmul(_nb_exp(dx[3:6]), st[4:8]))
-            smoothed[k, 8:14] = st[8:14] + dx[6:12]
-            # P^s_k = P_{k|k} + C (P^s_{k+1} − P_{k+1|k}) Cᵀ
-            d = ps - p_pred
-            cd = np.zeros((N_STATE, N_STATE))
-            for i in range(N_STATE):
-                for jj in range(N_STATE):
-                    acc = 0.0
-                    for inner in range(N_STATE):
-                        acc += c[i, inner] * d[inner, jj]
-                    cd[i, jj] = acc
-            ps = pk.copy()
-            for i in range(N_STATE):
-                for jj in range(i, N_STATE):
-                    acc = 0.0
-                    for inner in range(N_STATE):
-                        acc += cd[i, inner] * c[jj, inner]
-                    ps[i, jj] += acc
-                    if jj != i:
-                        ps[jj, i] = ps[i, jj]
+            ps = _nb_rts_step(k, seg_states[k - k0], pf[k - k0], ps, smoothed, dt, inc_a, inc_b, noise_a, noise_b,
+                              bias_walk, diff)
             cov_rel[k] = ps[3:6, 3:6] + ps[0:3, 0:3] - ps[0:3, 3:6] - ps[3:6, 0:3]
     return smoothed, cov_rel
 
 
-def smooth(inp: SmootherInputs, segment_nodes: int = SEGMENT_NODES) -> SmootherResult:
+def smooth(inp: SmootherInputs, segment_nodes: int | None = None) -> SmootherResult:
     """Forward EKF + backward RTS (numba kernel).  See the module docstring for the model.  ``segment_nodes``:
-    nodes between the filter's checkpoints (memory only: any value ≥ 1 gives the same result)."""
+    nodes between the filter's checkpoints (memory only: any value ≥ 1 gives the same result); default: all
+    nodes up to :data:`STORE_ALL_NODES`, else :data:`SEGMENT_NODES`."""
+    n = inp.increment_thigh.shape[0]
+    if segment_nodes is None:
+        segment_nodes = n if n <= STORE_ALL_NODES else SEGMENT_NODES
     if segment_nodes < 1:
         raise ValueError(f"segment_nodes must be at least 1, got {segment_nodes}")
     c = np.ascontiguousarray
