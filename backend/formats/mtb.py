@@ -51,6 +51,9 @@ from backend.devices.xbus import (
     Configuration,
     DeviceConfiguration,
     DeviceError,
+    Message,
+    ScanResult,
+    Truncation,
     XbusError,
     decode_configuration,
     decode_error,
@@ -249,21 +252,17 @@ def _not_xbus(data: bytes, name: str) -> FormatError:
     return FormatError(f"at byte offset 0: {what}", file=name)
 
 
-def parse_mtb(data: bytes, name: str = "mtb log") -> MtbLog:  # noqa: C901 (issue 16: to be split into steps)
-    """Parse a whole ``.mtb`` log (bytes).  Raises :class:`FormatError` (with a byte offset) when the bytes
-    are not Xbus at all; damaged bytes and undecodable messages become warnings, and a log that ends before
-    its end (cut in a message, or without its "recording stopped") is described in :attr:`MtbLog.cut`."""
-    data = bytes(data)
-    if not data:
-        raise FormatError("the file is empty", file=name)
-    res = scan(data)
-    if not res.messages:
-        t = res.truncated
-        if t is not None and t.offset == 0 and data[1:2] in (b"", b"\xff"):   # a log starts FA FF
-            have = f"{t.available} of its {t.expected} bytes" if t.expected else f"only {t.available} bytes"
-            raise FormatError(f"at byte offset 0: the file ends in the middle of its first Xbus message ({have} "
-                              f"are there): the log is cut short, and nothing is left to analyse", file=name)
-        raise _not_xbus(data, name)
+def _no_complete_message(data: bytes, t: Truncation | None, name: str) -> FormatError:
+    """The error for bytes without one complete Xbus message: a log cut in its first message, or not Xbus."""
+    if t is not None and t.offset == 0 and data[1:2] in (b"", b"\xff"):   # a log starts FA FF
+        have = f"{t.available} of its {t.expected} bytes" if t.expected else f"only {t.available} bytes"
+        return FormatError(f"at byte offset 0: the file ends in the middle of its first Xbus message ({have} "
+                           f"are there): the log is cut short, and nothing is left to analyse", file=name)
+    return _not_xbus(data, name)
+
+
+def _damage(data: bytes, res: ScanResult) -> tuple[int, list[tuple[int, int]]]:
+    """The damaged bytes the scan skipped (count, runs), without the bytes of a message cut by the end."""
     dropped_bytes, dropped_runs = res.dropped_bytes, list(res.dropped_runs)
     if res.truncated is not None:
         # the cut message is no damage: its bytes (to the end of the file) are not counted as skipped
@@ -276,65 +275,83 @@ def parse_mtb(data: bytes, name: str = "mtb log") -> MtbLog:  # noqa: C901 (issu
             elif o < t0:
                 kept_runs.append((o, t0 - o))
         dropped_runs = kept_runs
-    counts: dict[int, int] = {}
-    log = MtbLog(name, len(data), len(res.messages), counts, dropped_bytes=dropped_bytes,
-                 dropped_runs=dropped_runs)
-    if dropped_bytes:
-        log.warnings.append(_note(f"skipped {dropped_bytes} damaged byte{'s' if dropped_bytes != 1 else ''} "
-                                  f"that are not part of a valid Xbus message, at byte offsets "
-                                  f"{_places(dropped_runs)}"))
-    snaps: list[bytes] = []
-    bids: list[int] = []
-    retx: list[bool] = []
-    offsets: list[int] = []
+    return dropped_bytes, dropped_runs
+
+
+@dataclass
+class _Snapshots:
+    """The Awinda snapshots found in the log, in arrival order, with their message's bid, retransmission
+    flag and byte offset."""
+
+    snaps: list[bytes] = field(default_factory=list)
+    bids: list[int] = field(default_factory=list)
+    retx: list[bool] = field(default_factory=list)
+    offsets: list[int] = field(default_factory=list)
+
+    def add(self, snap: bytes, bid: int, retransmitted: bool, offset: int) -> None:
+        self.snaps.append(snap)
+        self.bids.append(bid)
+        self.retx.append(retransmitted)
+        self.offsets.append(offset)
+
+
+def _read_mtdata2(log: MtbLog, m: Message, found: _Snapshots, bad: list[tuple[int, str]]) -> None:
+    """One MTData2: its snapshots into ``found``, else counted as a single-sensor IMU message, or as bad."""
+    p = m.payload
+    if aw.is_fast_data_payload(p):
+        found.add(p[3:49], m.bid, p[1] == 0x11, m.offset)
+        return
+    try:
+        items = md.decode_mtdata2(p)
+    except md.MTData2Error as exc:
+        bad.append((m.offset, exc.reason))
+        return
+    has_snap = False
+    for it in items:
+        if it.type_id == md.AWINDA_SNAPSHOT:
+            found.add(it.data, m.bid, it.retransmitted, m.offset)
+            has_snap = True
+    if not has_snap and any(it.type_id in (md.ACCELERATION, md.RATE_OF_TURN) for it in items):
+        log.imu_messages[m.bid] = log.imu_messages.get(m.bid, 0) + 1
+        if log.imu_first_offset is None:
+            log.imu_first_offset = m.offset
+
+
+def _read_setup(log: MtbLog, m: Message, bad_config: list[tuple[int, str]]) -> None:
+    """A message that is not MTData2: the configuration, settings, indications and device errors."""
+    mid, p = m.mid, m.payload
+    if mid == MID.CONFIGURATION and p:
+        try:
+            cfg = decode_configuration(p)
+        except XbusError as exc:
+            bad_config.append((m.offset, exc.reason))
+            return
+        if log.configuration is None:
+            log.configuration = cfg
+    elif mid == MID.OUTPUT_CONFIGURATION and p:
+        try:
+            log.output_configuration = decode_output_configuration(p)
+        except XbusError as exc:
+            bad_config.append((m.offset, exc.reason))
+    elif mid == MID.MASTER_SETTINGS and m.bid == BID_MASTER and len(p) >= 24 and log.master_settings is None:
+        log.master_settings = aw.decode_master_settings(p)
+    elif mid == MID.MASTER_INDICATION:
+        log.indications.append((m.offset, aw.decode_master_indication(p)))
+    elif mid == MID.ERROR and p:
+        log.device_errors.append((m.offset, decode_error(p)))
+
+
+def _read_messages(log: MtbLog, messages: Sequence[Message]) -> _Snapshots:
+    """Count and decode every message into ``log``; the snapshots are returned, undecodable ones noted."""
+    found = _Snapshots()
     bad: list[tuple[int, str]] = []
     bad_config: list[tuple[int, str]] = []
-    for m in res.messages:
-        mid, p = m.mid, m.payload
-        counts[mid] = counts.get(mid, 0) + 1
-        if mid == MID.MT_DATA2:
-            if aw.is_fast_data_payload(p):
-                snaps.append(p[3:49])
-                bids.append(m.bid)
-                retx.append(p[1] == 0x11)
-                offsets.append(m.offset)
-                continue
-            try:
-                items = md.decode_mtdata2(p)
-            except md.MTData2Error as exc:
-                bad.append((m.offset, exc.reason))
-                continue
-            has_snap = False
-            for it in items:
-                if it.type_id == md.AWINDA_SNAPSHOT:
-                    snaps.append(it.data)
-                    bids.append(m.bid)
-                    retx.append(it.retransmitted)
-                    offsets.append(m.offset)
-                    has_snap = True
-            if not has_snap and any(it.type_id in (md.ACCELERATION, md.RATE_OF_TURN) for it in items):
-                log.imu_messages[m.bid] = log.imu_messages.get(m.bid, 0) + 1
-                if log.imu_first_offset is None:
-                    log.imu_first_offset = m.offset
-        elif mid == MID.CONFIGURATION and p:
-            try:
-                cfg = decode_configuration(p)
-            except XbusError as exc:
-                bad_config.append((m.offset, exc.reason))
-                continue
-            if log.configuration is None:
-                log.configuration = cfg
-        elif mid == MID.OUTPUT_CONFIGURATION and p:
-            try:
-                log.output_configuration = decode_output_configuration(p)
-            except XbusError as exc:
-                bad_config.append((m.offset, exc.reason))
-        elif mid == MID.MASTER_SETTINGS and m.bid == BID_MASTER and len(p) >= 24 and log.master_settings is None:
-            log.master_settings = aw.decode_master_settings(p)
-        elif mid == MID.MASTER_INDICATION:
-            log.indications.append((m.offset, aw.decode_master_indication(p)))
-        elif mid == MID.ERROR and p:
-            log.device_errors.append((m.offset, decode_error(p)))
+    for m in messages:
+        log.counts[m.mid] = log.counts.get(m.mid, 0) + 1
+        if m.mid == MID.MT_DATA2:
+            _read_mtdata2(log, m, found, bad)
+        else:
+            _read_setup(log, m, bad_config)
     if bad:
         log.warnings.append(_note(f"ignored {len(bad)} MTData2 message{'s' if len(bad) > 1 else ''} that do not "
                                   f"decode (first at byte offset {bad[0][0]}: {bad[0][1]})"))
@@ -342,37 +359,70 @@ def parse_mtb(data: bytes, name: str = "mtb log") -> MtbLog:  # noqa: C901 (issu
         log.warnings.append(_note(f"ignored {len(bad_config)} configuration message"
                                   f"{'s' if len(bad_config) > 1 else ''} that do not decode (first at byte offset "
                                   f"{bad_config[0][0]}: {bad_config[0][1]})"))
+    return found
+
+
+def _find_cut(log: MtbLog, data: bytes, res: ScanResult) -> None:
+    """Whether the log ends before its end (:attr:`MtbLog.cut`); its warning goes first."""
     subtypes = {ind.subtype for _, ind in log.indications}
     end = ("present" if aw.INDICATION_RECORDING_STOPPED in subtypes else
            "missing" if aw.INDICATION_RECORDING_STARTED in subtypes else "unknown")
     if res.truncated is not None:
         t = res.truncated
-        log.cut = MtbCut(name, len(data), t.offset, t.expected, t.available,
+        log.cut = MtbCut(log.name, len(data), t.offset, t.expected, t.available,
                          _cut_message(data, t, log.configuration), end, len(res.messages))
     elif end == "missing":
-        log.cut = MtbCut(name, len(data), None, None, 0, "", end, len(res.messages))
+        log.cut = MtbCut(log.name, len(data), None, None, 0, "", end, len(res.messages))
     if log.cut is not None:
         log.warnings.insert(0, log.cut.warning())
+
+
+def _split_streams(log: MtbLog, found: _Snapshots) -> None:
+    """One :class:`DeviceStream` per MTw (by the device id inside the snapshot), in the Configuration's
+    order, then in order of first appearance."""
+    raw = np.frombuffer(b"".join(found.snaps), dtype=np.uint8).reshape(-1, aw.SNAPSHOT.size)
+    arr = raw.reshape(-1).view(aw.SNAPSHOT_DTYPE)
+    dev = arr["device_id"].astype(np.int64)
+    bids_a = np.asarray(found.bids, dtype=np.int64)
+    retx_a = np.asarray(found.retx, dtype=bool)
+    off_a = np.asarray(found.offsets, dtype=np.int64)
+    uniq, first_seen = np.unique(dev, return_index=True)
+    order = [int(d) for d in uniq[np.argsort(first_seen)]]
+    if log.configuration is not None:
+        listed = [d for d in log.configuration.device_ids if d in order]
+        order = listed + [d for d in order if d not in listed]
+    for d in order:
+        sel = np.flatnonzero(dev == d)
+        log.streams[d] = DeviceStream(d, raw[sel], arr["frame"][sel].astype(np.int64), retx_a[sel], off_a[sel],
+                                      tuple(sorted(set(bids_a[sel].tolist()))))
+
+
+def parse_mtb(data: bytes, name: str = "mtb log") -> MtbLog:
+    """Parse a whole ``.mtb`` log (bytes).  Raises :class:`FormatError` (with a byte offset) when the bytes
+    are not Xbus at all; damaged bytes and undecodable messages become warnings, and a log that ends before
+    its end (cut in a message, or without its "recording stopped") is described in :attr:`MtbLog.cut`."""
+    data = bytes(data)
+    if not data:
+        raise FormatError("the file is empty", file=name)
+    res = scan(data)
+    if not res.messages:
+        raise _no_complete_message(data, res.truncated, name)
+    dropped_bytes, dropped_runs = _damage(data, res)
+    counts: dict[int, int] = {}
+    log = MtbLog(name, len(data), len(res.messages), counts, dropped_bytes=dropped_bytes,
+                 dropped_runs=dropped_runs)
+    if dropped_bytes:
+        log.warnings.append(_note(f"skipped {dropped_bytes} damaged byte{'s' if dropped_bytes != 1 else ''} "
+                                  f"that are not part of a valid Xbus message, at byte offsets "
+                                  f"{_places(dropped_runs)}"))
+    found = _read_messages(log, res.messages)
+    _find_cut(log, data, res)
     if log.device_errors:
         o, e = log.device_errors[0]
         log.warnings.append(_note(f"the log holds {len(log.device_errors)} device error message"
                                   f"{'s' if len(log.device_errors) > 1 else ''} (first at byte offset {o}: {e})"))
-    if snaps:
-        raw = np.frombuffer(b"".join(snaps), dtype=np.uint8).reshape(-1, aw.SNAPSHOT.size)
-        arr = raw.reshape(-1).view(aw.SNAPSHOT_DTYPE)
-        dev = arr["device_id"].astype(np.int64)
-        bids_a = np.asarray(bids, dtype=np.int64)
-        retx_a = np.asarray(retx, dtype=bool)
-        off_a = np.asarray(offsets, dtype=np.int64)
-        uniq, first_seen = np.unique(dev, return_index=True)
-        order = [int(d) for d in uniq[np.argsort(first_seen)]]
-        if log.configuration is not None:
-            listed = [d for d in log.configuration.device_ids if d in order]
-            order = listed + [d for d in order if d not in listed]
-        for d in order:
-            sel = np.flatnonzero(dev == d)
-            log.streams[d] = DeviceStream(d, raw[sel], arr["frame"][sel].astype(np.int64), retx_a[sel], off_a[sel],
-                                          tuple(sorted(set(bids_a[sel].tolist()))))
+    if found.snaps:
+        _split_streams(log, found)
     return log
 
 
