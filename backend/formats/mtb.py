@@ -530,24 +530,10 @@ def _frames(a: int, b: int) -> str:
     return f"frame {a & 0xFFFFFFFF}" if a == b else f"frames {a & 0xFFFFFFFF}–{b & 0xFFFFFFFF}"
 
 
-def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *, thigh_id: Any = None,  # noqa: C901 (issue 16: to be split into steps)
-             shank_id: Any = None, name: str | None = None, rate_hz: float | None = None) -> Recording:
-    """Read a two-MTw Awinda ``.mtb`` log into a thigh/shank :class:`~estimator.recording.Recording`.
-
-    ``source``: a path (or a one-element list of paths), the file's bytes (``name`` then names it in
-    messages) or a binary file object.  ``thigh_id`` / ``shank_id``: MTw device ids (``'00B4227B'`` or an
-    int); which sensor is which is never guessed — with two MTws one id is enough.  ``rate_hz`` overrides
-    the update rate read from the log.
-
-    Raises :class:`FormatError` for anything wrong with the file (byte offsets in the message).  Filled
-    gaps, skipped damaged bytes, dropped duplicates and a log cut short (its complete messages are read:
-    code ``input_truncated``) are reported in ``Recording.warnings``.
-    """
-    data, name = _load(source, name)
-    log = parse_mtb(data, name)
-    thigh, shank = _select(log, thigh_id, shank_id)
-    warnings = list(log.warnings)
-
+def _update_rate(log: MtbLog, rate_hz: Any, warnings: list[AnalysisWarning]) -> float:
+    """The update rate in Hz: ``rate_hz`` if given (a note when the log says otherwise), else the log's;
+    refused when unknown or out of range."""
+    name = log.name
     rate, rate_from = log.update_rate()
     if rate_hz is not None:
         try:
@@ -572,11 +558,27 @@ def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *,
     if not (MIN_RATE_HZ * (1 - _TOL) <= rate <= MAX_RATE_HZ * (1 + _TOL)):
         raise FormatError(f"update rate {rate:g} Hz (from {rate_from}) is outside {MIN_RATE_HZ:.0f}–"
                           f"{MAX_RATE_HZ:.0f} Hz", file=name)
+    return rate
 
-    reference = int(min(int(thigh.frame_u32[0]), int(shank.frame_u32[0])))
-    rows = {"thigh": _rows(thigh, reference, rate), "shank": _rows(shank, reference, rate)}
-    streams = {"thigh": thigh, "shank": shank}
 
+@dataclass(frozen=True)
+class _Kept:
+    """The frames kept, ``start``–``end`` (unwrapped), at ``rate`` Hz, in the log ``name``."""
+
+    start: int
+    end: int
+    rate: float
+    name: str
+
+    @property
+    def n(self) -> int:
+        return self.end - self.start + 1
+
+
+def _kept_frames(log: MtbLog, rows: Mapping[str, _Rows], streams: Mapping[str, DeviceStream], rate: float,
+                 warnings: list[AnalysisWarning]) -> _Kept:
+    """The frames where both MTws sent data, refused when none or too short; what is cut off is reported."""
+    name = log.name
     # frames where both MTws have a direct row (snapshots at f-1 and f): the kept range is from the first
     # to the last of them, so its ends never need filling
     direct = [r.frame[1:][r.span == 1] for r in rows.values()]
@@ -584,8 +586,8 @@ def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *,
     if both.size == 0:
         ranges = "; ".join(f"{seg} frames {int(r.frame[0]) & 0xFFFFFFFF}–{int(r.frame[-1]) & 0xFFFFFFFF}"
                            for seg, r in rows.items())
-        raise FormatError(f"the thigh MTw {thigh.label} and the shank MTw {shank.label} have no frames in common "
-                          f"({ranges}){_cut_note(log)}", file=name)
+        raise FormatError(f"the thigh MTw {streams['thigh'].label} and the shank MTw {streams['shank'].label} have "
+                          f"no frames in common ({ranges}){_cut_note(log)}", file=name)
     start, end = int(both[0]), int(both[-1])
     n = end - start + 1
     duration = (n - 1) / rate
@@ -599,50 +601,65 @@ def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *,
         spans = ", ".join(f"{seg} {a & 0xFFFFFFFF}–{b & 0xFFFFFFFF}" for seg, a, b in trimmed)
         warnings.append(AnalysisWarning("input_trimmed", f"kept frames {start & 0xFFFFFFFF}–{end & 0xFFFFFFFF}, "
                                         f"where both MTws sent data ({spans})"))
+    return _Kept(start, end, rate, name)
 
-    signals: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+def _fill_gaps(seg: str, r: _Rows, label: str, p0: int, span: np.ndarray, kept: _Kept,
+               warnings: list[AnalysisWarning]) -> None:
+    """Report the frames still missing in pairs ``p0``… (filled by repeating the pair's row); refuse a gap
+    longer than the limit."""
+    start, rate = kept.start, kept.rate
     limit = MAX_FILL_S * rate * (1 + _TOL)
-    for seg, r in rows.items():
-        st = streams[seg]
-        a = int(np.searchsorted(r.frame, start))           # r.frame[a] == start, pair a-1 gives row `start`
-        b = int(np.searchsorted(r.frame, end))
-        p0, p1 = a - 1, b - 1
-        span = r.span[p0:p1 + 1]
-        gaps = np.flatnonzero(span > 1) + p0               # pair indices with missing frames
-        missing = r.span[gaps] - 1
-        if gaps.size:
-            long_ = np.flatnonzero(missing > limit)
-            if long_.size:
-                g = int(gaps[long_[0]])
-                m = int(missing[long_[0]])
-                f0, f1 = int(r.frame[g]) + 1, int(r.frame[g + 1]) - 1
-                raise FormatError(
-                    f"at byte offset {int(r.offsets[g + 1])}: {seg} MTw {st.label}: frames {f0 & 0xFFFFFFFF}–"
-                    f"{f1 & 0xFFFFFFFF} (PacketCounter {f0 & 0xFFFF}–{f1 & 0xFFFF}, t={_fmt_t((f0 - start) / rate)}–"
-                    f"{_fmt_t((f1 - start) / rate)} s) are missing even after merging retransmissions: "
-                    f"{m} samples, {m / rate * 1000:.0f} ms at {rate:g} Hz; at most {MAX_FILL_S * 1000:.0f} ms of "
-                    f"missing data can be interpolated", file=name)
-            places = [f"{_frames(int(r.frame[g]) + 1, int(r.frame[g + 1]) - 1)} "
-                      f"(t={_fmt_t((int(r.frame[g]) + 1 - start) / rate)} s)" for g in gaps[:3].tolist()]
-            more = f" and {gaps.size - 3} more" if gaps.size > 3 else ""
-            # the share filled and the longest gap, with the loud warning above the limits (issue 14.7)
-            fill = SensorFill(segment=seg, file=None,     # one log: the MTw is named in `where`
-                              filled=int(missing.sum()), total=int(span.sum()),
-                              longest=int(missing.max()), rate_hz=float(rate),
-                              where=f"MTw {st.label}, {', '.join(places)}{more}",
-                              how="lost on the radio link even after retransmissions, filled with the mean rate "
-                                  "and specific force over each gap")
-            warnings.append(fill.warning())
-        if r.merged.duplicates:
-            conflict = (f", {r.merged.conflicts} of them with different content (the first copy was kept)"
-                        if r.merged.conflicts else "")
-            warnings.append(_note(f"{seg} MTw {st.label}: dropped {r.merged.duplicates} duplicate sample"
-                                  f"{'s' if r.merged.duplicates > 1 else ''}{conflict}"))
-        acc = np.repeat(r.acc[p0:p1 + 1], span, axis=0)
-        gyr = np.repeat(r.gyr[p0:p1 + 1], span, axis=0)
-        assert acc.shape[0] == n
-        signals[seg] = (acc, gyr)
+    gaps = np.flatnonzero(span > 1) + p0               # pair indices with missing frames
+    missing = r.span[gaps] - 1
+    if not gaps.size:
+        return
+    long_ = np.flatnonzero(missing > limit)
+    if long_.size:
+        g = int(gaps[long_[0]])
+        m = int(missing[long_[0]])
+        f0, f1 = int(r.frame[g]) + 1, int(r.frame[g + 1]) - 1
+        raise FormatError(
+            f"at byte offset {int(r.offsets[g + 1])}: {seg} MTw {label}: frames {f0 & 0xFFFFFFFF}–"
+            f"{f1 & 0xFFFFFFFF} (PacketCounter {f0 & 0xFFFF}–{f1 & 0xFFFF}, t={_fmt_t((f0 - start) / rate)}–"
+            f"{_fmt_t((f1 - start) / rate)} s) are missing even after merging retransmissions: "
+            f"{m} samples, {m / rate * 1000:.0f} ms at {rate:g} Hz; at most {MAX_FILL_S * 1000:.0f} ms of "
+            f"missing data can be interpolated", file=kept.name)
+    places = [f"{_frames(int(r.frame[g]) + 1, int(r.frame[g + 1]) - 1)} "
+              f"(t={_fmt_t((int(r.frame[g]) + 1 - start) / rate)} s)" for g in gaps[:3].tolist()]
+    more = f" and {gaps.size - 3} more" if gaps.size > 3 else ""
+    # the share filled and the longest gap, with the loud warning above the limits (issue 14.7)
+    fill = SensorFill(segment=seg, file=None,     # one log: the MTw is named in `where`
+                      filled=int(missing.sum()), total=int(span.sum()),
+                      longest=int(missing.max()), rate_hz=float(rate),
+                      where=f"MTw {label}, {', '.join(places)}{more}",
+                      how="lost on the radio link even after retransmissions, filled with the mean rate "
+                          "and specific force over each gap")
+    warnings.append(fill.warning())
 
+
+def _segment_signals(seg: str, r: _Rows, label: str, kept: _Kept,
+                     warnings: list[AnalysisWarning]) -> tuple[np.ndarray, np.ndarray]:
+    """One MTw's (acc, gyr) over the kept frames, gaps filled; fills and dropped duplicates reported."""
+    a = int(np.searchsorted(r.frame, kept.start))      # r.frame[a] == start, pair a-1 gives row `start`
+    b = int(np.searchsorted(r.frame, kept.end))
+    p0, p1 = a - 1, b - 1
+    span = r.span[p0:p1 + 1]
+    _fill_gaps(seg, r, label, p0, span, kept, warnings)
+    if r.merged.duplicates:
+        conflict = (f", {r.merged.conflicts} of them with different content (the first copy was kept)"
+                    if r.merged.conflicts else "")
+        warnings.append(_note(f"{seg} MTw {label}: dropped {r.merged.duplicates} duplicate sample"
+                              f"{'s' if r.merged.duplicates > 1 else ''}{conflict}"))
+    acc = np.repeat(r.acc[p0:p1 + 1], span, axis=0)
+    gyr = np.repeat(r.gyr[p0:p1 + 1], span, axis=0)
+    assert acc.shape[0] == kept.n
+    return acc, gyr
+
+
+def _check_units(signals: Mapping[str, tuple[np.ndarray, np.ndarray]], streams: Mapping[str, DeviceStream],
+                 n: int, name: str) -> None:
+    """Refuse signals that are not finite or not in m/s² and rad/s."""
     problems = []
     for seg, (acc, gyr) in signals.items():
         if not (np.all(np.isfinite(acc)) and np.all(np.isfinite(gyr))):
@@ -653,7 +670,13 @@ def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *,
             problems.append(f"{seg} MTw {streams[seg].label}: {p}")
     if problems:
         raise FormatError("; ".join(problems) + " — not plausible MTw data", file=name)
-    t = (np.arange(n, dtype=float)) / rate
+
+
+def _recording(signals: Mapping[str, tuple[np.ndarray, np.ndarray]], kept: _Kept,
+               warnings: list[AnalysisWarning]) -> Recording:
+    """The Recording, ``t = (frame − start) / rate``, checked to be plausible."""
+    name = kept.name
+    t = (np.arange(kept.n, dtype=float)) / kept.rate
     rec = Recording(time_s=t, thigh_acc=signals["thigh"][0], thigh_gyr=signals["thigh"][1],
                     shank_acc=signals["shank"][0], shank_gyr=signals["shank"][1], warnings=tuple(warnings),
                     source=name)
@@ -664,6 +687,33 @@ def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *,
         prefix = f"{name}: "
         raise FormatError(msg[len(prefix):] if msg.startswith(prefix) else msg, file=name) from None
     return rec
+
+
+def read_mtb(source: str | os.PathLike | bytes | Sequence[str | os.PathLike], *, thigh_id: Any = None,
+             shank_id: Any = None, name: str | None = None, rate_hz: float | None = None) -> Recording:
+    """Read a two-MTw Awinda ``.mtb`` log into a thigh/shank :class:`~estimator.recording.Recording`.
+
+    ``source``: a path (or a one-element list of paths), the file's bytes (``name`` then names it in
+    messages) or a binary file object.  ``thigh_id`` / ``shank_id``: MTw device ids (``'00B4227B'`` or an
+    int); which sensor is which is never guessed — with two MTws one id is enough.  ``rate_hz`` overrides
+    the update rate read from the log.
+
+    Raises :class:`FormatError` for anything wrong with the file (byte offsets in the message).  Filled
+    gaps, skipped damaged bytes, dropped duplicates and a log cut short (its complete messages are read:
+    code ``input_truncated``) are reported in ``Recording.warnings``.
+    """
+    data, name = _load(source, name)
+    log = parse_mtb(data, name)
+    thigh, shank = _select(log, thigh_id, shank_id)
+    warnings = list(log.warnings)
+    rate = _update_rate(log, rate_hz, warnings)
+    reference = int(min(int(thigh.frame_u32[0]), int(shank.frame_u32[0])))
+    rows = {"thigh": _rows(thigh, reference, rate), "shank": _rows(shank, reference, rate)}
+    streams = {"thigh": thigh, "shank": shank}
+    kept = _kept_frames(log, rows, streams, rate, warnings)
+    signals = {seg: _segment_signals(seg, r, streams[seg].label, kept, warnings) for seg, r in rows.items()}
+    _check_units(signals, streams, kept.n, name)
+    return _recording(signals, kept, warnings)
 
 
 # ----------------------------------------------------------------------------------------------------
