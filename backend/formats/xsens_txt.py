@@ -206,23 +206,8 @@ def _counters(cells: list[str], lines: list[int], name: str) -> np.ndarray:
     return out
 
 
-def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None,  # noqa: C901 (issue 16: to be split into steps)
-                   rate_hz: float | None = None, need: Sequence[str] = ("Acc", "Gyr")) -> SensorTable:
-    """Read one MT Manager text export into a :class:`~backend.formats.xsens_pair.SensorTable`.
-
-    ``values`` holds ``Acc_X..Z`` (m/s²) and ``Gyr_X..Z`` (rad/s), NaN where a cell is empty/NaN;
-    ``clock``/``counter`` are the unwrapped PacketCounter.  ``need`` names the signals that must be
-    there (a file without either is always refused); a signal that is not there is all NaN and missing
-    from ``signals``.  ``rate_hz`` is used when the file states no rate (MT Manager 2019+ without
-    SampleTimeFine); a file rate that disagrees with it is an error.
-    Raises :class:`FormatError` naming the file, line and column.
-    """
-    data, name = load_bytes(source, name)
-    text = decode_text(data, name, WHAT)
-    if not text.strip():
-        raise FormatError("the file is empty", file=name)
-    lines = text.split("\n")
-    header, h = _parse_header_block(lines, name)
+def _column_header(lines: list[str], h: int, name: str, need: Sequence[str]) -> tuple[str, int, dict[str, int]]:
+    """The column header line ``lines[h]``: (delimiter, number of fields, column → field index)."""
     has_block = h > 0 and any(ln.lstrip().startswith("//") for ln in lines[:h])
     if h >= len(lines):
         raise FormatError("the file ends inside the '//' header: there is no column header line "
@@ -240,41 +225,25 @@ def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None
             raise FormatError(f"{exc.reason}; the file ends in the middle of this line, the column header: it is "
                               f"cut short", file=name, line=header_no, column=exc.column) from None
         raise
-    nf = len(names)
-    # data rows: everything after the header up to the last non-blank line
-    end = len(lines)
-    while end > h + 1 and not lines[end - 1].strip():
-        end -= 1
-    cut = _cut_last_row(lines, h, end, delim, nf, idx, data, name)
-    if cut is not None:
-        end -= 1
-    # only the used columns are split off (the rest of a row is checked by counting delimiters)
-    used = [idx[c] for c in ("PacketCounter", "SampleTimeFine") + ACC + GYR if c in idx]
-    last = max(used)
-    body = lines[h + 1: end]
+    return delim, len(names), idx
+
+
+def _split_rows(body: list[str], h: int, delim: str, nf: int, last: int, name: str) -> list[list[str]]:
+    """The data rows after the column header ``lines[h]``, each split up to field ``last`` (the rest of a
+    row is checked by counting delimiters); a malformed row is refused."""
+    header_no = h + 1
     counts = [ln.count(delim) for ln in body]
     rows: list[list[str]] = []
     for r, (ln, k) in enumerate(zip(body, counts, strict=True)):
         if k != nf - 1 or not ln.strip() or ln.lstrip().startswith("//"):
             _bad_row(ln, k + 1, nf, h + 2 + r, delim, header_no, name)
         rows.append(ln.split(delim, last + 1))
-    row_lines = list(range(h + 2, h + 2 + len(body)))
-    if not rows:
-        if cut is not None:
-            raise FormatError(f"no complete data row after the column header: {cut.note()}; there is nothing "
-                              f"left to analyse", file=name, line=cut.line)
-        raise FormatError("no data rows after the column header (truncated?)", file=name, line=header_no)
-    cols = {j: [f[j] for f in rows] for j in used}
-    lines_arr = np.asarray(row_lines, np.int64)
-    raw_pc = _counters(cols[idx["PacketCounter"]], row_lines, name)
-    wrap = COUNTER_WRAP if raw_pc.max() < COUNTER_WRAP else 0
-    counter = unwrap_clock(raw_pc, wrap, lines_arr, name, "PacketCounter")
-    nan = np.full(len(rows), np.nan)
-    values = np.column_stack([_floats(cols[idx[c]], row_lines, name, c) if c in idx else nan
-                              for c in ACC + GYR])
-    signals = tuple(g for g, cs in (("Acc", ACC), ("Gyr", GYR)) if cs[0] in idx)
+    return rows
 
-    # the rate: header, else SampleTimeFine, else the user's
+
+def _file_rate(header: dict[str, str], idx: dict[str, int], cols: dict[int, list[str]], row_lines: list[int],
+               counter: np.ndarray, name: str) -> tuple[float | None, str]:
+    """The rate the file states (Hz, where from): the 'Update Rate' header, else SampleTimeFine steps."""
     file_rate, source_txt = None, ""
     ur = header.get("Update Rate")
     if ur is not None:
@@ -292,24 +261,86 @@ def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None
             if good.any():
                 ticks = float(np.median(dstf[good] / dpc[good]))
                 file_rate, source_txt = STF_HZ / ticks, "SampleTimeFine steps"
+    return file_rate, source_txt
+
+
+def _choose_rate(file_rate: float | None, source_txt: str, rate_hz: float | None, header: dict[str, str],
+                 name: str) -> tuple[float, str]:
+    """(rate, where from): the file's, else the user's; refused when they disagree or neither is there."""
     if file_rate is not None:
         if rate_hz is not None and abs(float(rate_hz) - file_rate) > 1e-3 * file_rate:
             raise FormatError(f"the file's rate is {file_rate:.6g} Hz ({source_txt}), but {float(rate_hz):.6g} "
                               f"Hz was given (--rate); leave --rate out", file=name)
-        rate, rate_source = check_rate(file_rate, name, source_txt), source_txt
-    elif rate_hz is not None:
-        rate, rate_source = check_rate(float(rate_hz), name, "given with --rate"), "given with --rate"
-    else:
-        version = header.get("MT Manager version")
-        why = (f"MT Manager {version} does not write it" if version else
-               f"'Update Rate: {short(ur)}'" if ur is not None else "no 'Update Rate' header line")
-        raise FormatError(f"the file does not state its sampling rate ({why}, and SampleTimeFine is empty); "
-                          f"give it with --rate HZ (the rate set in MT Manager, e.g. 100)", file=name)
+        return check_rate(file_rate, name, source_txt), source_txt
+    if rate_hz is not None:
+        return check_rate(float(rate_hz), name, "given with --rate"), "given with --rate"
+    ur = header.get("Update Rate")
+    version = header.get("MT Manager version")
+    why = (f"MT Manager {version} does not write it" if version else
+           f"'Update Rate: {short(ur)}'" if ur is not None else "no 'Update Rate' header line")
+    raise FormatError(f"the file does not state its sampling rate ({why}, and SampleTimeFine is empty); "
+                      f"give it with --rate HZ (the rate set in MT Manager, e.g. 100)", file=name)
 
+
+def _device_ids(header: dict[str, str], name: str) -> tuple[str | None, tuple[str, ...]]:
+    """(device id, every id the file goes by, lower case): the DeviceId header field, else the file name's."""
     dev_header = header.get("DeviceId", "").strip() or None
     dev_name = device_id_from_name(name)
     device_id = (dev_header.upper() if dev_header else None) or dev_name
     ids = tuple(sorted({x.lower() for x in (dev_header, dev_name) if x}))
+    return device_id, ids
+
+
+def read_xsens_txt(source: str | os.PathLike | bytes, *, name: str | None = None,
+                   rate_hz: float | None = None, need: Sequence[str] = ("Acc", "Gyr")) -> SensorTable:
+    """Read one MT Manager text export into a :class:`~backend.formats.xsens_pair.SensorTable`.
+
+    ``values`` holds ``Acc_X..Z`` (m/s²) and ``Gyr_X..Z`` (rad/s), NaN where a cell is empty/NaN;
+    ``clock``/``counter`` are the unwrapped PacketCounter.  ``need`` names the signals that must be
+    there (a file without either is always refused); a signal that is not there is all NaN and missing
+    from ``signals``.  ``rate_hz`` is used when the file states no rate (MT Manager 2019+ without
+    SampleTimeFine); a file rate that disagrees with it is an error.
+    Raises :class:`FormatError` naming the file, line and column.
+    """
+    data, name = load_bytes(source, name)
+    text = decode_text(data, name, WHAT)
+    if not text.strip():
+        raise FormatError("the file is empty", file=name)
+    lines = text.split("\n")
+    header, h = _parse_header_block(lines, name)
+    delim, nf, idx = _column_header(lines, h, name, need)
+    header_no = h + 1
+    # data rows: everything after the header up to the last non-blank line
+    end = len(lines)
+    while end > h + 1 and not lines[end - 1].strip():
+        end -= 1
+    cut = _cut_last_row(lines, h, end, delim, nf, idx, data, name)
+    if cut is not None:
+        end -= 1
+    # only the used columns are split off (the rest of a row is checked by counting delimiters)
+    used = [idx[c] for c in ("PacketCounter", "SampleTimeFine") + ACC + GYR if c in idx]
+    body = lines[h + 1: end]
+    rows = _split_rows(body, h, delim, nf, max(used), name)
+    row_lines = list(range(h + 2, h + 2 + len(body)))
+    if not rows:
+        if cut is not None:
+            raise FormatError(f"no complete data row after the column header: {cut.note()}; there is nothing "
+                              f"left to analyse", file=name, line=cut.line)
+        raise FormatError("no data rows after the column header (truncated?)", file=name, line=header_no)
+    cols = {j: [f[j] for f in rows] for j in used}
+    lines_arr = np.asarray(row_lines, np.int64)
+    raw_pc = _counters(cols[idx["PacketCounter"]], row_lines, name)
+    wrap = COUNTER_WRAP if raw_pc.max() < COUNTER_WRAP else 0
+    counter = unwrap_clock(raw_pc, wrap, lines_arr, name, "PacketCounter")
+    nan = np.full(len(rows), np.nan)
+    values = np.column_stack([_floats(cols[idx[c]], row_lines, name, c) if c in idx else nan
+                              for c in ACC + GYR])
+    signals = tuple(g for g, cs in (("Acc", ACC), ("Gyr", GYR)) if cs[0] in idx)
+
+    # the rate: header, else SampleTimeFine, else the user's
+    file_rate, source_txt = _file_rate(header, idx, cols, row_lines, counter, name)
+    rate, rate_source = _choose_rate(file_rate, source_txt, rate_hz, header, name)
+    device_id, ids = _device_ids(header, name)
     return SensorTable(name=name, device_id=device_id, kind=KIND, clock=counter, clock_wrap=wrap,
                        ticks_per_sample=1.0, counter=counter, counter_wrap=wrap, rate_hz=rate,
                        rate_source=rate_source, values=values, lines=lines_arr, header=header, ids=ids,
