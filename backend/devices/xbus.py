@@ -19,7 +19,7 @@ Pure Python + numpy; no serial port here.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -345,6 +345,61 @@ class Truncation:
     available: int
 
 
+def _frame_reader(buf: bytearray, max_payload: int) -> Callable[[int], tuple[int, int]]:
+    """The candidate test of one scan over ``buf`` (which must not change meanwhile): ``frame_at(i)``."""
+    n = len(buf)
+    # prefix[k] = sum(buf[:k]) mod 256; the frame [i, end) is valid iff prefix[end] == prefix[i + 1]
+    prefix = np.zeros(n + 1, dtype=np.uint8)
+    np.cumsum(np.frombuffer(bytes(buf), dtype=np.uint8), dtype=np.uint8, out=prefix[1:])
+    pre = prefix.tobytes()            # bytes indexing is faster than numpy scalar indexing
+
+    def frame_at(i: int) -> tuple[int, int]:
+        """(status, end) of the candidate at i: 1 valid, 0 bad checksum / too long, -1 incomplete
+        (end = expected total length, or -1 if even the length is not there yet)."""
+        if i + 4 > n:
+            return -1, -1
+        ln, hl = buf[i + 3], 4
+        if ln == EXTENDED_LENGTH:
+            if i + 6 > n:
+                return -1, -1
+            ln, hl = (buf[i + 4] << 8) | buf[i + 5], 6
+        if ln > max_payload:
+            return 0, 0
+        end = i + hl + ln + 1
+        if end > n:
+            return -1, end
+        return (1 if pre[end] == pre[i + 1] else 0), end
+
+    return frame_at
+
+
+def _overlap_test(buf: bytearray, frame_at: Callable[[int], tuple[int, int]], *, eof: bool,
+                  wait: bool) -> Callable[[int, int], bool | None]:
+    """The tie-break of :class:`XbusParser` for one scan over ``buf``: ``confirmed_inside(i, end)``."""
+    n = len(buf)
+
+    def confirmed_inside(i: int, end: int) -> bool | None:
+        """Does a valid frame followed by a preamble (or the end of the stream) start inside (i, end)?
+        None: cannot tell before more bytes arrive."""
+        j = buf.find(PREAMBLE, i + 1, end)
+        while j >= 0:
+            st, e = frame_at(j)
+            if st == 1:
+                if e < n:
+                    if buf[e] == PREAMBLE:
+                        return True
+                elif eof:
+                    return True
+                elif wait:
+                    return None
+            elif st < 0 and wait:
+                return None
+            j = buf.find(PREAMBLE, j + 1, end)
+        return False
+
+    return confirmed_inside
+
+
 class XbusParser:
     """Resynchronising streaming Xbus parser (§2.1).
 
@@ -407,55 +462,15 @@ class XbusParser:
         self._finished = True
         return self._scan(eof=True)
 
-    def _scan(self, *, eof: bool) -> list[Message]:  # noqa: C901 (issue 16: to be split into steps)
+    def _scan(self, *, eof: bool) -> list[Message]:
         buf = self._buf
         n = len(buf)
         out: list[Message] = []
         if n == 0:
             return out
-        # prefix[k] = sum(buf[:k]) mod 256; the frame [i, end) is valid iff prefix[end] == prefix[i + 1]
-        prefix = np.zeros(n + 1, dtype=np.uint8)
-        np.cumsum(np.frombuffer(bytes(buf), dtype=np.uint8), dtype=np.uint8, out=prefix[1:])
-        pre = prefix.tobytes()            # bytes indexing is faster than numpy scalar indexing
-        max_payload = self.max_payload
-
-        def frame_at(i: int) -> tuple[int, int]:
-            """(status, end) of the candidate at i: 1 valid, 0 bad checksum / too long, -1 incomplete
-            (end = expected total length, or -1 if even the length is not there yet)."""
-            if i + 4 > n:
-                return -1, -1
-            ln, hl = buf[i + 3], 4
-            if ln == EXTENDED_LENGTH:
-                if i + 6 > n:
-                    return -1, -1
-                ln, hl = (buf[i + 4] << 8) | buf[i + 5], 6
-            if ln > max_payload:
-                return 0, 0
-            end = i + hl + ln + 1
-            if end > n:
-                return -1, end
-            return (1 if pre[end] == pre[i + 1] else 0), end
-
-        def confirmed_inside(i: int, end: int) -> bool | None:
-            """Does a valid frame followed by a preamble (or the end of the stream) start inside (i, end)?
-            None: cannot tell before more bytes arrive."""
-            j = buf.find(PREAMBLE, i + 1, end)
-            while j >= 0:
-                st, e = frame_at(j)
-                if st == 1:
-                    if e < n:
-                        if buf[e] == PREAMBLE:
-                            return True
-                    elif eof:
-                        return True
-                    elif wait:
-                        return None
-                elif st < 0 and wait:
-                    return None
-                j = buf.find(PREAMBLE, j + 1, end)
-            return False
-
+        frame_at = _frame_reader(buf, self.max_payload)
         wait = self.lookahead and not eof        # may decisions wait for bytes not yet received?
+        confirmed_inside = _overlap_test(buf, frame_at, eof=eof, wait=wait)
         base = self._base
         drops = self._drops
         truncated: Truncation | None = None
