@@ -508,79 +508,109 @@ class FakeAwindaStation(FakeXbusDevice):
             self._snaps[seg] = snaps
             self._frames[seg] = aw.encode_data_messages(self.bus_ids[seg], snaps, rssi=rssi)
 
-    def handle(self, msg: Message, wall: float) -> None:  # noqa: C901 (issue 16: to be split into steps)
-        mid = msg.mid
-        if mid == MID.GOTO_CONFIG:
-            self.measuring = False
-            if self.recording:
-                self._recording_indication(False)
-            self.recording = False
-            self.reply(MID.GOTO_CONFIG_ACK)
-        elif mid == MID.GOTO_MEASUREMENT:
-            self.reply(MID.GOTO_MEASUREMENT_ACK)
-            if not self.measuring:
-                if self._frames is None:
-                    self._prepare()
-                self.start_measuring(wall)
-                self._stream_start_device = self.world.device_time(wall) - self.next_frame / self.rate
-        elif mid == MID.REQ_DID:
-            self.reply(MID.DEVICE_ID, struct.pack(">I", self.device_id))
-        elif mid == MID.START_RECORDING:
-            if not self.measuring:
-                self.reply_error(_ERR_NOT_IMPLEMENTED)
-                return
-            self.reply(MID.START_RECORDING_ACK)
-            if not self.recording:
-                self.recording = True
-                self.recording_started_index = self.next_frame
-                self._recording_indication(True)
-        elif mid == MID.STOP_RECORDING:
-            self.reply(MID.STOP_RECORDING_ACK)
-            if self.recording:
-                self.recording = False
-                self._recording_indication(False)
-        elif self.measuring:
+    def handle(self, msg: Message, wall: float) -> None:
+        """Answer one command: the mode, recording and ReqDID commands in any state, the others in Config only."""
+        handler = self._ANY_STATE_HANDLERS.get(msg.mid)
+        if handler is None and not self.measuring:
+            handler = self._CONFIG_HANDLERS.get(msg.mid)
+        if handler is None:
             self.reply_error(_ERR_NOT_IMPLEMENTED)
-        elif mid == MID.REQ_PRODUCT_CODE:
-            self.reply(MID.PRODUCT_CODE, b"AW-A2".ljust(20, b" "))
-        elif mid == MID.REQ_FW_REV:
-            self.reply(MID.FIRMWARE_REV, bytes(self.firmware))
-        elif mid == MID.REQ_HARDWARE_VERSION:
-            self.reply(MID.HARDWARE_VERSION, bytes((2, 0)))
-        elif mid == MID.REQ_CONFIGURATION:
-            devs = tuple(DeviceConfiguration(d, reserved=bytes((0, 0, 4, 14, 0, 0, 0, 0)))
-                         for d in self.connected_mtws(wall))
-            cfg = Configuration(self.device_id, period_for_rate_guess(self.rate), devs, date="20260101",
-                                time="12000000")
-            self.reply(MID.CONFIGURATION, encode_configuration(cfg))
-        elif mid == MID.REQ_MASTER_SETTINGS:
-            self.reply(MID.MASTER_SETTINGS, aw.encode_master_settings(self.device_id))
-        elif mid == MID.SET_OUTPUT_CONFIGURATION:
-            if msg.payload:
-                try:
-                    want = decode_output_configuration(msg.payload)
-                except XbusError:
-                    self.reply_error(_ERR_INVALID_PARAMETER)
-                    return
-                if (len(want) != 1 or (want[0][0] & md.XDI_TYPE_MASK) != md.AWINDA_SNAPSHOT
-                        or want[0][1] not in AWINDA_RATES_HZ):
-                    self.reply_error(_ERR_INVALID_PARAMETER)
-                    return
-                self.rate = want[0][1]
-                self._frames = None
-                self.next_frame = 0
-            self.reply(MID.OUTPUT_CONFIGURATION, encode_output_configuration([(md.AWINDA_SNAPSHOT, self.rate)]))
-        elif mid == MID.ENABLE_MASTER:
-            if len(msg.payload) != 1 or not 11 <= msg.payload[0] <= 25:
+            return
+        handler(self, msg, wall)
+
+    # ---------------------------------------------------------------- commands accepted in any state
+    def _on_goto_config(self, msg: Message, wall: float) -> None:
+        self.measuring = False
+        if self.recording:
+            self._recording_indication(False)
+        self.recording = False
+        self.reply(MID.GOTO_CONFIG_ACK)
+
+    def _on_goto_measurement(self, msg: Message, wall: float) -> None:
+        self.reply(MID.GOTO_MEASUREMENT_ACK)
+        if not self.measuring:
+            if self._frames is None:
+                self._prepare()
+            self.start_measuring(wall)
+            self._stream_start_device = self.world.device_time(wall) - self.next_frame / self.rate
+
+    def _on_req_did(self, msg: Message, wall: float) -> None:
+        self.reply(MID.DEVICE_ID, struct.pack(">I", self.device_id))
+
+    def _on_start_recording(self, msg: Message, wall: float) -> None:
+        if not self.measuring:
+            self.reply_error(_ERR_NOT_IMPLEMENTED)
+            return
+        self.reply(MID.START_RECORDING_ACK)
+        if not self.recording:
+            self.recording = True
+            self.recording_started_index = self.next_frame
+            self._recording_indication(True)
+
+    def _on_stop_recording(self, msg: Message, wall: float) -> None:
+        self.reply(MID.STOP_RECORDING_ACK)
+        if self.recording:
+            self.recording = False
+            self._recording_indication(False)
+
+    # ---------------------------------------------------------------- commands accepted in Config only
+    def _on_req_product_code(self, msg: Message, wall: float) -> None:
+        self.reply(MID.PRODUCT_CODE, b"AW-A2".ljust(20, b" "))
+
+    def _on_req_fw_rev(self, msg: Message, wall: float) -> None:
+        self.reply(MID.FIRMWARE_REV, bytes(self.firmware))
+
+    def _on_req_hardware_version(self, msg: Message, wall: float) -> None:
+        self.reply(MID.HARDWARE_VERSION, bytes((2, 0)))
+
+    def _on_req_configuration(self, msg: Message, wall: float) -> None:
+        devs = tuple(DeviceConfiguration(d, reserved=bytes((0, 0, 4, 14, 0, 0, 0, 0)))
+                     for d in self.connected_mtws(wall))
+        cfg = Configuration(self.device_id, period_for_rate_guess(self.rate), devs, date="20260101",
+                            time="12000000")
+        self.reply(MID.CONFIGURATION, encode_configuration(cfg))
+
+    def _on_req_master_settings(self, msg: Message, wall: float) -> None:
+        self.reply(MID.MASTER_SETTINGS, aw.encode_master_settings(self.device_id))
+
+    def _on_set_output_configuration(self, msg: Message, wall: float) -> None:
+        """An empty payload asks for the current configuration; otherwise one snapshot item at an Awinda rate."""
+        if msg.payload:
+            try:
+                want = decode_output_configuration(msg.payload)
+            except XbusError:
                 self.reply_error(_ERR_INVALID_PARAMETER)
                 return
-            self.radio_on_wall = wall
-            self.reply(MID.ENABLE_MASTER_ACK)
-        elif mid == MID.DISABLE_MASTER:
-            self.radio_on_wall = None
-            self.reply(MID.DISABLE_MASTER_ACK)
-        else:
-            self.reply_error(_ERR_NOT_IMPLEMENTED)
+            if (len(want) != 1 or (want[0][0] & md.XDI_TYPE_MASK) != md.AWINDA_SNAPSHOT
+                    or want[0][1] not in AWINDA_RATES_HZ):
+                self.reply_error(_ERR_INVALID_PARAMETER)
+                return
+            self.rate = want[0][1]
+            self._frames = None
+            self.next_frame = 0
+        self.reply(MID.OUTPUT_CONFIGURATION, encode_output_configuration([(md.AWINDA_SNAPSHOT, self.rate)]))
+
+    def _on_enable_master(self, msg: Message, wall: float) -> None:
+        """Radio on, on the channel of the 1-byte payload (11..25)."""
+        if len(msg.payload) != 1 or not 11 <= msg.payload[0] <= 25:
+            self.reply_error(_ERR_INVALID_PARAMETER)
+            return
+        self.radio_on_wall = wall
+        self.reply(MID.ENABLE_MASTER_ACK)
+
+    def _on_disable_master(self, msg: Message, wall: float) -> None:
+        self.radio_on_wall = None
+        self.reply(MID.DISABLE_MASTER_ACK)
+
+    _ANY_STATE_HANDLERS = {MID.GOTO_CONFIG: _on_goto_config, MID.GOTO_MEASUREMENT: _on_goto_measurement,
+                           MID.REQ_DID: _on_req_did, MID.START_RECORDING: _on_start_recording,
+                           MID.STOP_RECORDING: _on_stop_recording}
+    _CONFIG_HANDLERS = {MID.REQ_PRODUCT_CODE: _on_req_product_code, MID.REQ_FW_REV: _on_req_fw_rev,
+                        MID.REQ_HARDWARE_VERSION: _on_req_hardware_version,
+                        MID.REQ_CONFIGURATION: _on_req_configuration,
+                        MID.REQ_MASTER_SETTINGS: _on_req_master_settings,
+                        MID.SET_OUTPUT_CONFIGURATION: _on_set_output_configuration,
+                        MID.ENABLE_MASTER: _on_enable_master, MID.DISABLE_MASTER: _on_disable_master}
 
     def _recording_indication(self, started: bool) -> None:
         frame = self.first_frame + self.next_frame
