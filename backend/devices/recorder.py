@@ -782,34 +782,49 @@ class Recorder:
     def _time(self, slot: int) -> float:
         return (slot - (self._start_slot or 0)) / self.rate
 
-    def _advance(self, final: bool) -> list[tuple]:  # noqa: C901 (issue 16: to be split into steps)
+    def _advance(self, final: bool) -> list[tuple]:
         """Under the lock: settle the alignment, finalise rows, return the rows to write."""
         kind = self._kind_label()
-        if kind == "mti":
-            if not self._align_mtis(final):
-                return []
-        else:
-            for src in self._sources:
-                if isinstance(src, _AwindaSource):
-                    src.finalize(self.hold_slots, final)
+        if not self._settle_alignment(kind, final):
+            return []
         tracks = [self._tracks[s] for s in SEGMENTS]
         if any(t.max_slot is None for t in tracks):
             return []
-        if self._start_slot is None:
-            lo = max(t.min_slot for t in tracks)
-            upto = min(t.final_upto if t.final_upto is not None else -1 for t in tracks)
-            c = lo
-            while c <= upto:
-                if all(_has_values(t.rows.get(c)) for t in tracks):
-                    break
-                c += 1
-            if c > upto:
-                return []
-            self._start_slot = self._next_slot = c
-            for t in tracks:                            # rows before the start are not written
-                for s in [s for s in t.rows if s < c]:
-                    del t.rows[s]
-                    self._discarded_lead += 1
+        if self._start_slot is None and not self._choose_start_slot(tracks):
+            return []
+        out = self._pop_rows(tracks, self._writable_upto(kind, tracks, final))
+        self._discard_unwritable(tracks, final)
+        return out
+
+    def _settle_alignment(self, kind: str, final: bool) -> bool:
+        """MTis: align their clocks (False while that cannot be done yet); Awinda: finalise the snapshots."""
+        if kind == "mti":
+            return self._align_mtis(final)
+        for src in self._sources:
+            if isinstance(src, _AwindaSource):
+                src.finalize(self.hold_slots, final)
+        return True
+
+    def _choose_start_slot(self, tracks: list[_Track]) -> bool:
+        """Start at the first final slot that every sensor has values for (False: none yet)."""
+        lo = max(t.min_slot for t in tracks)
+        upto = min(t.final_upto if t.final_upto is not None else -1 for t in tracks)
+        c = lo
+        while c <= upto:
+            if all(_has_values(t.rows.get(c)) for t in tracks):
+                break
+            c += 1
+        if c > upto:
+            return False
+        self._start_slot = self._next_slot = c
+        for t in tracks:                            # rows before the start are not written
+            for s in [s for s in t.rows if s < c]:
+                del t.rows[s]
+                self._discarded_lead += 1
+        return True
+
+    def _writable_upto(self, kind: str, tracks: list[_Track], final: bool) -> int:
+        """The last slot whose row can be written now."""
         if final:
             upto = min(t.max_slot for t in tracks)
             while upto >= self._next_slot and not all(_has_values(t.rows.get(upto)) for t in tracks):
@@ -820,6 +835,10 @@ class Recorder:
             upto = min(max(t.final_upto if t.final_upto is not None else -1, top - self.hold_slots) for t in tracks)
         else:
             upto = min(t.final_upto if t.final_upto is not None else -1 for t in tracks)
+        return upto
+
+    def _pop_rows(self, tracks: list[_Track], upto: int) -> list[tuple]:
+        """The rows from the next slot through ``upto`` (within the row limit), counting lost and filled samples."""
         out = []
         c = self._next_slot
         while c <= upto:
@@ -846,6 +865,11 @@ class Recorder:
             out.append((row, counters))
             c += 1
         self._next_slot = c
+        return out
+
+    def _discard_unwritable(self, tracks: list[_Track], final: bool) -> None:
+        """Drop the data for rows already written (late) and, at the end, the rows that cannot be completed."""
+        c = self._next_slot
         for t in tracks:                                # data for rows already written: too late
             old = [s for s in t.rows if s < c]
             for s in old:
@@ -855,7 +879,6 @@ class Recorder:
             for t in tracks:
                 self._discarded_tail += sum(1 for s in t.rows if s >= c)
                 t.rows.clear()
-        return out
 
     def _align_mtis(self, final: bool) -> bool:
         th, sh = self._tracks["thigh"], self._tracks["shank"]
