@@ -182,20 +182,9 @@ def _ints(cells: list[str], lines: list[int], name: str, col: str) -> np.ndarray
     return out
 
 
-def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None,  # noqa: C901 (issue 16: to be split into steps)
-                   rate_hz: float | None = None) -> SensorTable:
-    """Read one Xsens DOT CSV into a :class:`~backend.formats.xsens_pair.SensorTable` (values: specific force
-    and angular rate in rad/s for a rate-quantities file, quaternion w,x,y,z and free acceleration for a
-    sensor-fusion file; NaN = missing; clock: SampleTimeFine µs; id: the DeviceTag).
-
-    The rate is the median SampleTimeFine step per packet (the device clock; ``OutputRate`` must agree
-    within 1 %).  ``rate_hz``, if given, must agree too.
-    """
-    data, name = load_bytes(source, name)
-    text = decode_text(data, name, WHAT)
-    if not text.strip():
-        raise FormatError("the file is empty", file=name)
-    lines = text.split("\n")
+def _find_column_header(lines: list[str], name: str) -> tuple[str, dict[str, str], int]:
+    """(delimiter, header key → value, index of the column-header line) from the lines before the column
+    header (a first ``sep=`` line sets the delimiter)."""
     delim = ","
     header: dict[str, str] = {}
     h = None
@@ -216,7 +205,14 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
                               "Quat_W, …): truncated?", file=name, line=len(lines))
         raise FormatError(f"not {WHAT}: no column header with PacketCounter, SampleTimeFine, Quat_W, …",
                           file=name, line=1)
-    names = [f.strip() for f in lines[h].split(delim)]
+    return delim, header, h
+
+
+def _columns(header_line: str, delim: str, header: dict[str, str], h: int,
+             name: str) -> tuple[int, dict[str, int], bool, tuple[str, ...]]:
+    """(number of fields, column → field index, rate-quantities mode?, the signal columns of the mode);
+    refused when a column of the mode is missing."""
+    names = [f.strip() for f in header_line.split(delim)]
     while names and not names[-1]:
         names.pop()
     where = {nm: i for i, nm in reversed(list(enumerate(names)))}
@@ -233,23 +229,31 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
                             "(PacketCounter, SampleTimeFine, Acc_X..Z, Gyr_X..Z) or in 'Sensor fusion Mode - "
                             "Extended (Quaternion)' (PacketCounter, SampleTimeFine, Quat_W..Z, FreeAcc_X..Z)",
                           file=name, line=h + 1)
-    sync = header.get("SyncStatus")
-    nf = len(names)
-    end = len(lines)
-    while end > h + 1 and not lines[end - 1].strip():
-        end -= 1
-    cut = None
-    if end == len(lines) and end > h + 1:       # no line end after the last row: it may be cut
-        kinds = Kinds({**{where[c]: "integer" for c in ("PacketCounter", "SampleTimeFine")},
-                       **{where[c]: "number" for c in signal_cols}}, _MISSING)
+    return len(names), where, rate_quantities, signal_cols
 
-        def last_fields_above() -> Iterator[str]:
-            return (ln.split(delim, nf)[nf - 1] for ln in lines[h + 1: end - 1] if ln.count(delim) >= nf - 1)
 
-        fields = lines[end - 1].split(delim)
-        if cut_row(fields, nf, kinds, last_fields_above):
-            cut = CutRow(name, end, tail_start(data), len(data), len(fields), nf, end - 1 - (h + 1))
-            end -= 1
+def _cut_last_row(lines: list[str], h: int, end: int, delim: str, nf: int, where: dict[str, int],
+                  signal_cols: tuple[str, ...], data: bytes, name: str) -> CutRow | None:
+    """The last data row when the file is cut off in its middle (no line end after it, and what is there is
+    the start of a row: :func:`backend.formats.truncation.cut_row`), else None."""
+    if not (end == len(lines) and end > h + 1):       # no line end after the last row: it may be cut
+        return None
+    kinds = Kinds({**{where[c]: "integer" for c in ("PacketCounter", "SampleTimeFine")},
+                   **{where[c]: "number" for c in signal_cols}}, _MISSING)
+
+    def last_fields_above() -> Iterator[str]:
+        return (ln.split(delim, nf)[nf - 1] for ln in lines[h + 1: end - 1] if ln.count(delim) >= nf - 1)
+
+    fields = lines[end - 1].split(delim)
+    if cut_row(fields, nf, kinds, last_fields_above):
+        return CutRow(name, end, tail_start(data), len(data), len(fields), nf, end - 1 - (h + 1))
+    return None
+
+
+def _split_rows(lines: list[str], h: int, end: int, delim: str, nf: int,
+                name: str) -> tuple[list[list[str]], list[int]]:
+    """The data rows ``lines[h + 1: end]`` split into fields, and their line numbers; a blank row or one with
+    the wrong number of fields is refused (extra empty fields at the end are dropped)."""
     rows, row_lines = [], []
     for i in range(h + 1, end):
         ln = lines[i]
@@ -264,6 +268,68 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
                                   file=name, line=i + 1)
         rows.append(f)
         row_lines.append(i + 1)
+    return rows, row_lines
+
+
+def _check_unit_quaternions(values: np.ndarray, lines_arr: np.ndarray, name: str) -> None:
+    qn = np.linalg.norm(values[:, :4], axis=1)
+    bad = np.flatnonzero(np.isfinite(qn) & (np.abs(qn - 1.0) > 0.01))
+    if bad.size:
+        raise FormatError(f"the quaternion is not a unit quaternion (norm {qn[bad[0]]:.4g})", file=name,
+                          line=int(lines_arr[bad[0]]), column="Quat_W")
+
+
+def _rate(stf: np.ndarray, pc: np.ndarray, header: dict[str, str], rate_hz: float | None,
+          name: str) -> tuple[float, float, str]:
+    """(SampleTimeFine ticks per packet, rate Hz, where from): the median step, checked against the header's
+    OutputRate and the given rate."""
+    ticks = float(np.median(np.diff(stf) / np.diff(pc)))
+    rate = STF_HZ / ticks
+    source_txt = "SampleTimeFine steps"
+    out_rate = header.get("OutputRate")
+    if out_rate:
+        m = _RATE_RE.search(out_rate)
+        if m and abs(float(m.group(0)) - rate) > 0.01 * rate:
+            raise FormatError(f"SampleTimeFine steps give {rate:.4g} Hz but the header says OutputRate "
+                              f"{out_rate}", file=name)
+    if rate_hz is not None and abs(float(rate_hz) - rate) > 0.01 * rate:
+        raise FormatError(f"the file's rate is {rate:.6g} Hz ({source_txt}), but {float(rate_hz):.6g} Hz "
+                          f"was given (--rate); leave --rate out", file=name)
+    check_rate(rate, name, source_txt)
+    return ticks, rate, source_txt
+
+
+def _check_synced(header: dict[str, str], lines: list[str], name: str) -> None:
+    sync = header.get("SyncStatus")
+    if sync is not None and sync.strip().lower() != "synced":
+        raise FormatError(f"SyncStatus is {sync!r}: the sensors were not synchronised, so their clocks "
+                          f"cannot be matched; synchronise the DOTs in the Xsens DOT app before recording",
+                          file=name, line=_line_of(lines, "SyncStatus"))
+
+
+def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None,
+                   rate_hz: float | None = None) -> SensorTable:
+    """Read one Xsens DOT CSV into a :class:`~backend.formats.xsens_pair.SensorTable` (values: specific force
+    and angular rate in rad/s for a rate-quantities file, quaternion w,x,y,z and free acceleration for a
+    sensor-fusion file; NaN = missing; clock: SampleTimeFine µs; id: the DeviceTag).
+
+    The rate is the median SampleTimeFine step per packet (the device clock; ``OutputRate`` must agree
+    within 1 %).  ``rate_hz``, if given, must agree too.
+    """
+    data, name = load_bytes(source, name)
+    text = decode_text(data, name, WHAT)
+    if not text.strip():
+        raise FormatError("the file is empty", file=name)
+    lines = text.split("\n")
+    delim, header, h = _find_column_header(lines, name)
+    nf, where, rate_quantities, signal_cols = _columns(lines[h], delim, header, h, name)
+    end = len(lines)
+    while end > h + 1 and not lines[end - 1].strip():
+        end -= 1
+    cut = _cut_last_row(lines, h, end, delim, nf, where, signal_cols, data, name)
+    if cut is not None:
+        end -= 1
+    rows, row_lines = _split_rows(lines, h, end, delim, nf, name)
     if len(rows) < 2:
         if cut is not None:
             raise FormatError(f"fewer than 2 complete data rows after the column header: {cut.note()}; there "
@@ -280,28 +346,9 @@ def read_xsens_dot(source: str | os.PathLike | bytes, *, name: str | None = None
     if rate_quantities:
         values[:, 3:6] *= DEG  # the DOT writes the gyroscope in deg/s
     else:
-        qn = np.linalg.norm(values[:, :4], axis=1)
-        bad = np.flatnonzero(np.isfinite(qn) & (np.abs(qn - 1.0) > 0.01))
-        if bad.size:
-            raise FormatError(f"the quaternion is not a unit quaternion (norm {qn[bad[0]]:.4g})", file=name,
-                              line=int(lines_arr[bad[0]]), column="Quat_W")
-    ticks = float(np.median(np.diff(stf) / np.diff(pc)))
-    rate = STF_HZ / ticks
-    source_txt = "SampleTimeFine steps"
-    out_rate = header.get("OutputRate")
-    if out_rate:
-        m = _RATE_RE.search(out_rate)
-        if m and abs(float(m.group(0)) - rate) > 0.01 * rate:
-            raise FormatError(f"SampleTimeFine steps give {rate:.4g} Hz but the header says OutputRate "
-                              f"{out_rate}", file=name)
-    if rate_hz is not None and abs(float(rate_hz) - rate) > 0.01 * rate:
-        raise FormatError(f"the file's rate is {rate:.6g} Hz ({source_txt}), but {float(rate_hz):.6g} Hz "
-                          f"was given (--rate); leave --rate out", file=name)
-    check_rate(rate, name, source_txt)
-    if sync is not None and sync.strip().lower() != "synced":
-        raise FormatError(f"SyncStatus is {sync!r}: the sensors were not synchronised, so their clocks "
-                          f"cannot be matched; synchronise the DOTs in the Xsens DOT app before recording",
-                          file=name, line=_line_of(lines, "SyncStatus"))
+        _check_unit_quaternions(values, lines_arr, name)
+    ticks, rate, source_txt = _rate(stf, pc, header, rate_hz, name)
+    _check_synced(header, lines, name)
     tag = header.get("DeviceTag") or None
     ids = tuple(sorted({x.lower() for x in (tag, header.get("DeviceAddress")) if x}))
     common = dict(name=name, device_id=tag, kind=KIND, clock=stf, clock_wrap=WRAP, ticks_per_sample=ticks,
