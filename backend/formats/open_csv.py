@@ -23,7 +23,7 @@ import re
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from itertools import chain, repeat
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -386,26 +386,32 @@ def _read_table(source: Any, name: str | None, columns: Sequence[str], what: str
         return _stream_table(blocks, columns, what, allow_cut)
 
 
-def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: bool) -> _Table:  # noqa: C901 (issue 16: to be split into steps)
-    name = blocks.name
-    text = _TextLines(blocks, name)
-    header = False
-    idx: list[int] = []
-    nf = 0
-    first_line = 0            # physical line of the first data row
-    line_no = 0               # physical lines completed so far
-    rows: list[str] = []      # data rows not parsed yet
-    blanks: list[str] = []    # blank lines after the last data row: inside the data only if a row follows
-    parsed = 0                # data rows parsed (they precede rows[0])
-    values = _Values(len(columns), blocks.size)
-    # the narrowest last field of the rows above the last, for cut_row: found lazily by reading the file
-    # again when it is asked for (rarely: a cut file whose last row has all its fields); a stream that cannot
-    # be read again is measured chunk by chunk instead (that costs about 1 µs a row)
-    eager = allow_cut and not blocks.rereadable
-    narrowest: list[str] = []
+class _TableStream:
+    """The state of reading a table block after block: the header, the data rows not parsed yet (parsed a
+    chunk at a time into ``values``) and the blank lines that may or may not be inside the data."""
 
-    def parse(final: bool) -> None:
-        nonlocal parsed, narrowest
+    def __init__(self, blocks: Blocks, columns: Sequence[str], what: str, allow_cut: bool) -> None:
+        self.blocks, self.columns, self.what = blocks, columns, what
+        self.name = blocks.name
+        self.text = _TextLines(blocks, self.name)
+        self.header = False
+        self.idx: list[int] = []
+        self.nf = 0
+        self.first_line = 0            # physical line of the first data row
+        self.line_no = 0               # physical lines completed so far
+        self.rows: list[str] = []      # data rows not parsed yet
+        self.blanks: list[str] = []    # blank lines after the last data row: inside the data only if a row follows
+        self.parsed = 0                # data rows parsed (they precede rows[0])
+        self.values = _Values(len(columns), blocks.size)
+        # the narrowest last field of the rows above the last, for cut_row: found lazily by reading the file
+        # again when it is asked for (rarely: a cut file whose last row has all its fields); a stream that cannot
+        # be read again is measured chunk by chunk instead (that costs about 1 µs a row)
+        self.eager = allow_cut and not blocks.rereadable
+        self.narrowest: list[str] = []
+
+    def parse(self, final: bool) -> None:
+        """Parse the rows not parsed yet, a whole chunk at a time (with ``final`` the last, short one too)."""
+        rows, nf, idx = self.rows, self.nf, self.idx
         c0 = 0
         while len(rows) - c0 >= _CHUNK_ROWS or (final and c0 < len(rows)):
             chunk = rows[c0: c0 + _CHUNK_ROWS]
@@ -416,51 +422,51 @@ def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: 
             quoted = any(map(str.__contains__, chunk, repeat('"')))
             vals = None if quoted else _loadtxt_chunk(chunk, nf, idx)
             if vals is None:
-                vals = _careful_chunk(chunk, first_line + parsed, nf, idx, columns, name)
-            if eager:
-                narrowest = [min(chain(narrowest, map(_last_field, chunk)), key=field_width)]
+                vals = _careful_chunk(chunk, self.first_line + self.parsed, nf, idx, self.columns, self.name)
+            if self.eager:
+                self.narrowest = [min(chain(self.narrowest, map(_last_field, chunk)), key=field_width)]
             c0 += len(chunk)
-            values.add(vals, chunk, final and c0 == len(rows) and parsed == 0)
-            parsed += len(chunk)
+            self.values.add(vals, chunk, final and c0 == len(rows) and self.parsed == 0)
+            self.parsed += len(chunk)
         del rows[:c0]
 
-    for lines in text:
+    def take(self, lines: list[str]) -> None:
+        """The lines completed in one block: the header (the first non-blank line), then data rows."""
         k = 0
-        if not header:
+        if not self.header:
             while k < len(lines) and not lines[k].strip():
                 k += 1                                     # leading blank lines
             if k == len(lines):
-                line_no += k
-                continue
-            header = True
-            first_line = line_no + k + 2
-            idx, nf = _parse_header(lines[k], first_line - 1, name, columns, what)
-            values.nf = nf
+                self.line_no += k
+                return
+            self.header = True
+            self.first_line = self.line_no + k + 2
+            self.idx, self.nf = _parse_header(lines[k], self.first_line - 1, self.name, self.columns, self.what)
+            self.values.nf = self.nf
             k += 1
-        line_no += len(lines)
+        self.line_no += len(lines)
         e = len(lines)
         while e > k and not lines[e - 1].strip():
             e -= 1
         if e == k:
-            blanks += lines[k:]
-            continue
-        if blanks:
-            rows += blanks                                 # a row follows: they are inside the data
-            blanks = []
-        rows += lines[k:e]
-        blanks = lines[e:]
-        if len(rows) >= _CHUNK_ROWS:
-            parse(final=False)
+            self.blanks += lines[k:]
+            return
+        if self.blanks:
+            self.rows += self.blanks                       # a row follows: they are inside the data
+            self.blanks = []
+        self.rows += lines[k:e]
+        self.blanks = lines[e:]
+        if len(self.rows) >= _CHUNK_ROWS:
+            self.parse(final=False)
 
-    # the end of the file: the last line (text.tail, without a line end) can be judged now
-    tail = text.tail
-    open_end = allow_cut and bool(tail.strip())    # the last line has no line end: it may be cut
-    if not header:
+    def refuse_no_header(self, tail: str, open_end: bool) -> NoReturn:
+        """No line end after the header (or no header): the file is empty or has only a header."""
+        name = self.name
         if not tail.strip():
             raise FormatError("the file is empty", file=name)
-        header_line = line_no + 1
+        header_line = self.line_no + 1
         try:
-            _parse_header(tail, header_line, name, columns, what)
+            _parse_header(tail, header_line, name, self.columns, self.what)
         except FormatError as exc:
             if open_end:
                 raise FormatError(f"{exc.reason}; the file ends in the middle of this line, its header: it is "
@@ -468,29 +474,53 @@ def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: 
             raise
         cut_note = " (and it ends in the middle of it: cut short?)" if open_end else ""
         raise FormatError(f"no data rows: the file has only a header{cut_note}", file=name, line=header_line)
-    cut = None
-    if tail.strip():
-        rows += blanks                                     # inside the data: the last line follows them
-        above = parsed + len(rows)                         # data rows above the last line
-        tail_line = line_no + 1
-        if open_end:
-            kinds = Kinds({j: "number" for j in idx}, MISSING_TOKENS)
-            if eager:
-                last_fields = lambda: chain(narrowest, map(_last_field, rows))  # noqa: E731
-            else:
-                last_fields = lambda: _last_fields(blocks, name, first_line, tail_line)  # noqa: E731
-            fields = _split_fields(tail)
-            if cut_row(fields, nf, kinds, last_fields):
-                cut = CutRow(name, tail_line, text.tail_start, text.size, len(fields), nf, above)
-                if not above:
-                    raise FormatError(f"no complete data row: {cut.note()}; there is nothing left to analyse",
-                                      file=name, line=cut.line)
-        if cut is None:
-            rows.append(tail)
-    if not parsed and not rows:
-        raise FormatError("no data rows: the file has only a header", file=name, line=first_line - 1)
-    parse(final=True)
-    table = _Table(name, columns, values.result(), first_line, cut)
+
+    def take_tail(self, tail: str, open_end: bool) -> CutRow | None:
+        """The last line (``tail``, without a line end): a data row, or the cut row left out (returned)."""
+        cut = None
+        if tail.strip():
+            self.rows += self.blanks                       # inside the data: the last line follows them
+            above = self.parsed + len(self.rows)           # data rows above the last line
+            if open_end:
+                cut = self._cut_tail(tail, above)
+            if cut is None:
+                self.rows.append(tail)
+        return cut
+
+    def _cut_tail(self, tail: str, above: int) -> CutRow | None:
+        """The last line if it is a row cut off by the end of the file (:func:`cut_row`), else None."""
+        name = self.name
+        tail_line = self.line_no + 1
+        kinds = Kinds({j: "number" for j in self.idx}, MISSING_TOKENS)
+        if self.eager:
+            last_fields = lambda: chain(self.narrowest, map(_last_field, self.rows))  # noqa: E731
+        else:
+            last_fields = lambda: _last_fields(self.blocks, name, self.first_line, tail_line)  # noqa: E731
+        fields = _split_fields(tail)
+        if not cut_row(fields, self.nf, kinds, last_fields):
+            return None
+        cut = CutRow(name, tail_line, self.text.tail_start, self.text.size, len(fields), self.nf, above)
+        if not above:
+            raise FormatError(f"no complete data row: {cut.note()}; there is nothing left to analyse",
+                              file=name, line=cut.line)
+        return cut
+
+
+def _stream_table(blocks: Blocks, columns: Sequence[str], what: str, allow_cut: bool) -> _Table:
+    name = blocks.name
+    stream = _TableStream(blocks, columns, what, allow_cut)
+    for lines in stream.text:
+        stream.take(lines)
+    # the end of the file: the last line (text.tail, without a line end) can be judged now
+    tail = stream.text.tail
+    open_end = allow_cut and bool(tail.strip())    # the last line has no line end: it may be cut
+    if not stream.header:
+        stream.refuse_no_header(tail, open_end)
+    cut = stream.take_tail(tail, open_end)
+    if not stream.parsed and not stream.rows:
+        raise FormatError("no data rows: the file has only a header", file=name, line=stream.first_line - 1)
+    stream.parse(final=True)
+    table = _Table(name, columns, stream.values.result(), stream.first_line, cut)
     inf = np.isinf(table.values)
     if inf.any():
         r, j = np.argwhere(inf)[0]
