@@ -217,39 +217,55 @@ HINTS = {"api": {"side": "put it in the Side slot", "front": "put it in the Fron
                  "use_leg": "run with --leg {leg}"}}
 
 
-def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: str = "api") -> Plausibility:  # noqa: C901 (issue 16: to be split into steps)
+@dataclass(frozen=True)
+class _Cues:
+    """The votes of the two cues: the view each says (or None), what else it saw, and its words."""
+
+    foot_view: str | None
+    foot_edge: str | None          # the image edge the foot points to
+    foot_words: str
+    leg_view: str | None
+    other_side: str | None         # the image side the other leg stands on
+    leg_words: str
+
+
+def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: str = "api") -> Plausibility:
     """The votes of the two cues → a :class:`Plausibility` for a photo given as ``view`` of ``leg``
     (``facing``: the image edge the patient faces in a side photo, as expected; ``wording``: "api" or
     "cli", the words of what to do)."""
     hint = HINTS[wording]
-    foot_view, foot_edge, foot_words = _foot_vote(m)
-    leg_view, other_side, leg_words = _other_leg_vote(m)
+    cues = _Cues(*_foot_vote(m), *_other_leg_vote(m))
     p = Plausibility(checked=True, evidence=dict(m))
-    votes = [v for v in (foot_view, leg_view) if v is not None]
+    votes = [v for v in (cues.foot_view, cues.leg_view) if v is not None]
+    _read_votes(p, votes, cues)
+    clear = len(votes) == 2 and votes[0] == votes[1]
+    why = ", and ".join(w for w, v in ((cues.foot_words, cues.foot_view), (cues.leg_words, cues.leg_view))
+                        if v == p.view)
+    if clear:
+        return _judge_clear(p, view, leg, facing, name, hint, why)
+    # unsure: accepted, with a note
+    _note_unsure(p, votes, cues, view, leg, facing)
+    return p
+
+
+def _read_votes(p: Plausibility, votes: list[str], cues: _Cues) -> None:
+    """The view the votes agree on (or the only one), and the facing or leg that view's cue tells."""
     if len(votes) == 2 and votes[0] == votes[1]:
         p.view = votes[0]
     elif len(votes) == 1:
         p.view = votes[0]
-    if p.view == "side" and foot_edge is not None:
-        p.facing = foot_edge
-    if p.view == "front" and other_side is not None:
-        p.leg = _leg_from_other(other_side)
-    clear = len(votes) == 2 and votes[0] == votes[1]
-    why = ", and ".join(w for w, v in ((foot_words, foot_view), (leg_words, leg_view)) if v == p.view)
-    if clear and p.view != view:
-        extra = ""
-        if p.view == "front" and p.leg and p.leg != leg:
-            extra = f", and of the {p.leg} leg while this session is of the {leg} knee"
-        elif p.view == "side" and p.facing:
-            p.leg = p.facing   # by the protocol a right leg's side photo faces the image's right edge
-            if p.leg != leg:
-                extra = (f", and probably of the {p.leg} leg (the patient faces the image's {p.facing} edge) "
-                         f"while this session is of the {leg} knee")
-        p.refusal = (f"{name}: this looks like a {p.view} photo, not a {view} photo ({why}){extra}; "
-                     + hint[p.view] + (hint["leg"].format(leg=p.leg) if extra else ""))
-        p.confidence = 0.0
-        return p
-    if clear and p.view == "side" and p.facing and facing and p.facing != facing:
+    if p.view == "side" and cues.foot_edge is not None:
+        p.facing = cues.foot_edge
+    if p.view == "front" and cues.other_side is not None:
+        p.leg = _leg_from_other(cues.other_side)
+
+
+def _judge_clear(p: Plausibility, view: str, leg: str, facing: str | None, name: str, hint: dict,
+                 why: str) -> Plausibility:
+    """Both cues agree on ``p.view``: refused when it is not the view, facing or leg given, else accepted."""
+    if p.view != view:
+        return _refuse_other_view(p, view, leg, name, hint, why)
+    if p.view == "side" and p.facing and facing and p.facing != facing:
         p.refusal = (f"{name}: this looks like a side photo of the {p.facing} leg (the foot points to the image's "
                      f"{p.facing} edge, so the patient faces it; a side photo of the {leg} leg faces the image's "
                      f"{facing} edge); take it from the {leg} side, or, if the patient really faced the image's "
@@ -257,19 +273,38 @@ def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: 
         p.leg = p.facing
         p.confidence = 0.0
         return p
-    if clear and p.view == "front" and p.leg and p.leg != leg:
+    if p.view == "front" and p.leg and p.leg != leg:
         p.refusal = (f"{name}: this looks like a front photo of the {p.leg} leg ({why}; from the front the "
                      f"patient's right leg is on the image's left), but this session is of the {leg} knee; put "
                      f"the markers on the {leg} leg and take the photo again, or "
                      + hint["use_leg"].format(leg=p.leg))
         p.confidence = 0.0
         return p
-    if clear:
-        p.confidence = 0.95
-        if p.view == "side":
-            p.leg = leg if p.facing == facing else None
-        return p
-    # unsure: accepted, with a note
+    p.confidence = 0.95
+    if p.view == "side":
+        p.leg = leg if p.facing == facing else None
+    return p
+
+
+def _refuse_other_view(p: Plausibility, view: str, leg: str, name: str, hint: dict, why: str) -> Plausibility:
+    """The refusal of a photo that clearly is of the other view (and, if it tells, of the other leg)."""
+    extra = ""
+    if p.view == "front" and p.leg and p.leg != leg:
+        extra = f", and of the {p.leg} leg while this session is of the {leg} knee"
+    elif p.view == "side" and p.facing:
+        p.leg = p.facing   # by the protocol a right leg's side photo faces the image's right edge
+        if p.leg != leg:
+            extra = (f", and probably of the {p.leg} leg (the patient faces the image's {p.facing} edge) "
+                     f"while this session is of the {leg} knee")
+    p.refusal = (f"{name}: this looks like a {p.view} photo, not a {view} photo ({why}){extra}; "
+                 + hint[p.view] + (hint["leg"].format(leg=p.leg) if extra else ""))
+    p.confidence = 0.0
+    return p
+
+
+def _note_unsure(p: Plausibility, votes: list[str], cues: _Cues, view: str, leg: str, facing: str | None) -> None:
+    """The note and confidence of a photo accepted although the cues are missing, disagree or are alone."""
+    foot_words, leg_words = cues.foot_words, cues.leg_words
     if not votes:
         p.confidence = 0.5
         p.note = (f"could not check that this is a {view} photo of the {leg} leg ({foot_words}; {leg_words}); "
@@ -282,8 +317,8 @@ def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: 
     else:
         agree = p.view == view
         p.confidence = 0.7 if agree else 0.3
-        only = foot_words if foot_view else leg_words
-        other = leg_words if foot_view else foot_words
+        only = foot_words if cues.foot_view else leg_words
+        other = leg_words if cues.foot_view else foot_words
         p.note = (f"{'probably' if agree else 'possibly not'} a {view} photo: {only}, but {other}"
                   + ("" if agree else f"; check by eye that it is a {view} photo of the {leg} leg"))
         if agree and p.view == "side" and p.facing and facing and p.facing != facing:
@@ -293,7 +328,6 @@ def judge(m: dict, view: str, leg: str, facing: str | None, name: str, wording: 
         if agree and p.view == "front" and p.leg and p.leg != leg:
             p.confidence = 0.3
             p.note += f"; the other leg seems to stand on the wrong side for the {leg} leg: check the leg"
-    return p
 
 
 def check_photo(bgr: np.ndarray, points: dict[str, tuple[float, float]], marker_radius_px: float, view: str,
