@@ -413,7 +413,7 @@ def print_table(results: list[ScenarioResult]) -> None:
           "pooled, see the calibration table)")
 
 
-def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be split into steps)
+def _parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, list]:
     ap = argparse.ArgumentParser(description="Simulated knee-angle accuracy: genulab vs the qmt/vqf peer")
     ap.add_argument("--only", default=None, help="comma-separated scenario names (default: all); "
                     f"names: {', '.join(BY_NAME)}")
@@ -423,7 +423,6 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
     ap.add_argument("--seeds", type=int, default=4, help="extra seeds per scenario for the pooled coverage "
                     "and the wider peer comparison (default 4)")
     args = ap.parse_args(argv)
-
     if args.only:
         names = [n.strip() for n in args.only.split(",") if n.strip()]
         unknown = [n for n in names if n not in BY_NAME]
@@ -434,11 +433,11 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
         scenarios = list(SCENARIOS)
     if args.quick:
         scenarios = [s for s in scenarios if not s.long]
-    if not scenarios:
-        print("no scenarios selected")
-        return 0
+    return args, scenarios
 
-    # warm up genulab (numba JIT or its on-disk cache) so the first scenario's time is comparable to the others
+
+def _warm_up() -> None:
+    """Warm up genulab (numba JIT or its on-disk cache) so the first scenario's time is comparable."""
     try:
         from estimator.analysis import analyze
         from estimator.simulate import simulate
@@ -451,49 +450,44 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
     except Exception as exc:  # noqa: BLE001 - the scenarios will report it
         print(f"genulab warm-up failed: {type(exc).__name__}: {exc}", flush=True)
 
+
+def _scenario_line(r: ScenarioResult) -> str:
+    bits = [f"{r.duration_s:.0f} s, {r.n_samples} samples"]
+    if r.genulab_failed:
+        bits.append(f"genulab FAILED ({r.genulab_failed}) after {r.genulab_time_s or 0:.1f} s")
+    else:
+        bits.append("genulab " + "/".join(f"{r.genulab[a]['rmse']:.2f}" for a in ANGLES)
+                    + f"° in {r.genulab_time_s:.1f} s")
+    if r.peer_unavailable:
+        bits.append("peer n/a")
+    elif r.peer_failed:
+        bits.append(f"peer FAILED ({r.peer_failed}) after {r.peer_time_s:.1f} s")
+    elif r.peer:
+        bits.append("peer " + "/".join(f"{r.peer[a]['rmse']:.2f}" for a in ANGLES) + f"° in {r.peer_time_s:.1f} s")
+    return "; ".join(bits) + " (RMSE flexion/varus/rotation)"
+
+
+def _run_scenarios(scenarios: list, with_peer: bool) -> list[ScenarioResult]:
     results: list[ScenarioResult] = []
     t_all = time.perf_counter()
     for k, sc in enumerate(scenarios, 1):
         print(f"[{k}/{len(scenarios)}] {sc.name} ({sc.describe()}) …", end=" ", flush=True)
         try:
-            r = run_scenario(sc, with_peer=not args.no_peer)
+            r = run_scenario(sc, with_peer=with_peer)
         except Exception as exc:  # noqa: BLE001 - e.g. the simulator itself; report and go on
             print(f"SCENARIO FAILED: {type(exc).__name__}: {exc}", flush=True)
-            r = ScenarioResult(sc, genulab_failed=f"scenario: {type(exc).__name__}: {exc}")
-            results.append(r)
+            results.append(ScenarioResult(sc, genulab_failed=f"scenario: {type(exc).__name__}: {exc}"))
             continue
         results.append(r)
-        bits = [f"{r.duration_s:.0f} s, {r.n_samples} samples"]
-        if r.genulab_failed:
-            bits.append(f"genulab FAILED ({r.genulab_failed}) after {r.genulab_time_s or 0:.1f} s")
-        else:
-            bits.append("genulab " + "/".join(f"{r.genulab[a]['rmse']:.2f}" for a in ANGLES)
-                        + f"° in {r.genulab_time_s:.1f} s")
-        if r.peer_unavailable:
-            bits.append("peer n/a")
-        elif r.peer_failed:
-            bits.append(f"peer FAILED ({r.peer_failed}) after {r.peer_time_s:.1f} s")
-        elif r.peer:
-            bits.append("peer " + "/".join(f"{r.peer[a]['rmse']:.2f}" for a in ANGLES) + f"° in {r.peer_time_s:.1f} s")
-        print("; ".join(bits) + " (RMSE flexion/varus/rotation)", flush=True)
+        print(_scenario_line(r), flush=True)
         for w in r.warnings:
             print(f"    genulab warning: {w}", flush=True)
     print(f"\nall scenarios in {time.perf_counter() - t_all:.0f} s\n")
+    return results
 
-    print_table(results)
-    if args.seeds > 0:
-        print(f"\ncalibration: {args.seeds} more seed(s) of each selected scenario …", flush=True)
-    extra = run_extra_seeds(scenarios, max(0, args.seeds), with_peer=not args.no_peer)
-    cal = coverage_calibration(results, extra)
-    print_calibration(cal)
-    versus = peer_comparison_over_seeds(extra)
-    if versus["compared"]:
-        print(f"\ngenulab vs peer on the {args.seeds} calibration seed(s) (not a target, the same comparison on "
-              f"more recordings): genulab RMSE lower on {versus['wins']} of {versus['compared']} angles")
-        for name, angle, mine, peer in versus["losses"]:
-            print(f"  not lower: {name} / {angle}: genulab {mine:.2f}° vs peer {peer:.2f}°")
-    misses, peer_failures = check_targets(results)
-    misses += calibration_misses(cal)
+
+def _print_targets(args: argparse.Namespace, scenarios: list, results: list, misses: list[str],
+                   peer_failures: list[str]) -> None:
     print("\ntargets: genulab RMSE flexion/varus/rotation ≤ 1.0/1.5/2.0° (≤ 2.0/2.0/3.0° with soft tissue), "
           "pooled ±2·sd coverage 90–99 % per angle, genulab RMSE < peer on every scenario and angle")
     if args.no_peer:
@@ -514,19 +508,46 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
     else:
         print("TARGETS MET")
 
+
+def _write_json(path: str, results: list, cal, versus, misses: list[str], peer_failures: list[str]) -> None:
+    doc = {"scenarios": [r.to_dict() for r in results], "coverage_calibration": _jsonable(cal),
+           "peer_comparison_calibration_seeds": _jsonable(versus), "targets": {
+        "rmse_deg": {"no_soft_tissue": RMSE_TARGET[False], "soft_tissue": RMSE_TARGET[True]},
+        "pooled_coverage_pct": list(COVERAGE_RANGE), "beat_peer": True},
+        "misses": misses, "peer_failures": peer_failures, "targets_met": not misses}
+    try:
+        from estimator import __version__ as version
+        doc["estimator_version"] = version
+    except Exception:  # noqa: BLE001
+        pass
+    Path(path).write_text(json.dumps(doc, indent=1, ensure_ascii=False))
+    print(f"figures written to {path}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, scenarios = _parse_args(argv)
+    if not scenarios:
+        print("no scenarios selected")
+        return 0
+    _warm_up()
+    results = _run_scenarios(scenarios, with_peer=not args.no_peer)
+    print_table(results)
+    if args.seeds > 0:
+        print(f"\ncalibration: {args.seeds} more seed(s) of each selected scenario …", flush=True)
+    extra = run_extra_seeds(scenarios, max(0, args.seeds), with_peer=not args.no_peer)
+    cal = coverage_calibration(results, extra)
+    print_calibration(cal)
+    versus = peer_comparison_over_seeds(extra)
+    if versus["compared"]:
+        print(f"\ngenulab vs peer on the {args.seeds} calibration seed(s) (not a target, the same comparison on "
+              f"more recordings): genulab RMSE lower on {versus['wins']} of {versus['compared']} angles")
+        for name, angle, mine, peer in versus["losses"]:
+            print(f"  not lower: {name} / {angle}: genulab {mine:.2f}° vs peer {peer:.2f}°")
+    misses, peer_failures = check_targets(results)
+    misses += calibration_misses(cal)
+    _print_targets(args, scenarios, results, misses, peer_failures)
     if args.json_path:
-        doc = {"scenarios": [r.to_dict() for r in results], "coverage_calibration": _jsonable(cal),
-               "peer_comparison_calibration_seeds": _jsonable(versus), "targets": {
-            "rmse_deg": {"no_soft_tissue": RMSE_TARGET[False], "soft_tissue": RMSE_TARGET[True]},
-            "pooled_coverage_pct": list(COVERAGE_RANGE), "beat_peer": True},
-            "misses": misses, "peer_failures": peer_failures, "targets_met": not misses}
-        try:
-            from estimator import __version__ as version
-            doc["estimator_version"] = version
-        except Exception:  # noqa: BLE001
-            pass
-        Path(args.json_path).write_text(json.dumps(doc, indent=1, ensure_ascii=False))
-        print(f"figures written to {args.json_path}")
+        _write_json(args.json_path, results, cal, versus, misses, peer_failures)
     return 0
 
 

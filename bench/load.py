@@ -36,6 +36,7 @@ import tempfile
 import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
@@ -82,7 +83,35 @@ def parse_time(s: str | None) -> datetime | None:
     return datetime.fromisoformat(s) if s else None
 
 
-def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be split into steps)
+@dataclass
+class Run:
+    """What one bench run saw: every HTTP status, the 5xx count and the problems, and the per-step results."""
+
+    statuses: Counter = field(default_factory=Counter)
+    n5xx: int = 0
+    problems: list[str] = field(default_factory=list)
+    upload_statuses: Counter = field(default_factory=Counter)
+    created: set[int] = field(default_factory=set)
+    latencies: list[float] = field(default_factory=list)
+    seen: dict[int, str] = field(default_factory=dict)
+    t_start: float = 0.0
+    t_uploaded: float = 0.0
+    t_done: float | None = None
+    started: list = field(default_factory=list)
+    finished: list = field(default_factory=list)
+    waits: list[float] = field(default_factory=list)
+    runs: list[float] = field(default_factory=list)
+    failed: list[int] = field(default_factory=list)
+    stored: int = 0
+    done: int = 0
+
+    def count(self, status: int | None) -> None:
+        self.statuses[status] += 1
+        if status is not None and status >= 500:
+            self.n5xx += 1
+
+
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=50, help="sessions to upload (default 50)")
     p.add_argument("--concurrency", type=int, default=50, help="uploads in flight at once (default 50)")
@@ -93,7 +122,147 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
     args = p.parse_args(argv)
     if args.n < 1 or args.concurrency < 1 or args.workers < 0:
         p.error("--n and --concurrency must be ≥ 1, --workers ≥ 0")
+    return args
 
+
+def _wait_healthy(server: Process, base: str) -> bool:
+    deadline = time.monotonic() + 120
+    while True:
+        if server.proc.poll() is not None:
+            print(f"genulab serve exited ({server.proc.returncode}):\n{server.log()[-4000:]}")
+            return False
+        try:
+            if httpx.get(base + "/api/health", timeout=2).status_code == 200:
+                return True
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline:
+            print(f"genulab serve did not answer within 120 s:\n{server.log()[-4000:]}")
+            return False
+        time.sleep(0.2)
+
+
+def _login_and_patients(client: httpx.Client) -> tuple[dict, list[int]]:
+    client.post("/api/auth/login", json={"email": EMAIL, "password": PASSWORD}).raise_for_status()
+    csrf = {"X-CSRF-Token": client.cookies["csrftoken"]}
+    patients = []
+    for k in range(PATIENTS):
+        rp = client.post("/api/patients", json={"display_name": f"Load Patient {k + 1}"}, headers=csrf)
+        rp.raise_for_status()
+        patients.append(rp.json()["id"])
+    return csrf, patients
+
+
+def _upload_all(client: httpx.Client, csrf: dict, patients: list[int], sessions: list[dict], concurrency: int,
+                run: Run) -> None:
+    def upload(s: dict) -> dict:
+        pid = patients[s["index"] % PATIENTS]
+        t0 = time.monotonic()
+        try:
+            resp = client.post(f"/api/patients/{pid}/sessions", headers=csrf,
+                               files=[("files", (s["path"].name, s["bytes"], "text/csv"))],
+                               data={"side": s["side"], "task": s["task"]})
+        except httpx.HTTPError as exc:
+            return {"index": s["index"], "status": None, "latency": time.monotonic() - t0, "error": repr(exc)}
+        out = {"index": s["index"], "status": resp.status_code, "latency": time.monotonic() - t0,
+               "end": time.monotonic()}
+        if resp.status_code == 201:
+            out["session_id"] = resp.json()["id"]
+        else:
+            out["error"] = resp.text[:300]
+        return out
+
+    print(f"uploading {len(sessions)} sessions, {concurrency} at a time …", flush=True)
+    run.t_start = time.monotonic()
+    with ThreadPoolExecutor(max_workers=concurrency) as pool:
+        results = list(pool.map(upload, sessions))
+    run.t_uploaded = time.monotonic()
+    for res in results:
+        run.count(res["status"])
+        if res["status"] != 201:
+            run.problems.append(f"upload {res['index']}: {res['status']} {res.get('error', '')}")
+    run.upload_statuses = Counter(res["status"] for res in results)
+    run.created = {res["session_id"] for res in results if "session_id" in res}
+    run.latencies = [res["latency"] for res in results if res["status"] == 201]
+
+
+def _wait_analysed(client: httpx.Client, patients: list[int], timeout_s: float, run: Run) -> None:
+    """Poll until every created session's analysis is done or failed: one request per patient lists its
+    sessions with their newest status."""
+    wait_deadline = time.monotonic() + timeout_s
+    while time.monotonic() < wait_deadline:
+        for pid in patients:
+            rp = client.get(f"/api/patients/{pid}")
+            run.count(rp.status_code)
+            if rp.status_code == 200:
+                for brief in rp.json()["sessions"]:
+                    run.seen[brief["id"]] = brief["status"]
+        if run.created and all(run.seen.get(sid) in ("done", "failed") for sid in run.created):
+            run.t_done = time.monotonic()
+            return
+        time.sleep(0.5)
+    pending = sorted(sid for sid in run.created if run.seen.get(sid) not in ("done", "failed"))
+    run.problems.append(f"{len(pending)} analyses not finished within {timeout_s:.0f} s: {pending[:10]}")
+
+
+def _read_back(client: httpx.Client, patients: list[int], run: Run) -> None:
+    """Every created session read back, with the server's analysis timestamps; the sessions stored."""
+    for sid in sorted(run.created):
+        rs = client.get(f"/api/sessions/{sid}")
+        run.count(rs.status_code)
+        if rs.status_code != 200:
+            run.problems.append(f"session {sid}: GET {rs.status_code}")
+            continue
+        a = rs.json()["analysis"]
+        if a["status"] == "failed":
+            run.failed.append(sid)
+            run.problems.append(f"session {sid}: analysis failed: {a['error_message']}")
+        req, st, fin = parse_time(a["requested_at"]), parse_time(a["started_at"]), parse_time(a["finished_at"])
+        if st and fin:
+            run.started.append(st)
+            run.finished.append(fin)
+            run.waits.append((st - req).total_seconds())
+            run.runs.append((fin - st).total_seconds())
+    run.stored = sum(pt["session_count"] for pt in client.get("/api/patients").json() if pt["id"] in patients)
+    run.done = sum(1 for sid in run.created if run.seen.get(sid) == "done")
+
+
+def _print_summary(args: argparse.Namespace, run: Run) -> None:
+    statuses = dict(sorted(run.statuses.items(), key=lambda kv: str(kv[0])))
+    print()
+    print(f"HTTP statuses (uploads, polling, read-back): {statuses}")
+    print(f"5xx responses:             {run.n5xx}")
+    up5xx = {code: c for code, c in run.upload_statuses.items() if code is not None and code >= 500}
+    print(f"uploads ({args.n}, {args.concurrency} at a time): "
+          f"{dict(sorted(run.upload_statuses.items(), key=lambda kv: str(kv[0])))}; 5xx {sum(up5xx.values())} "
+          f"(500: {up5xx.get(500, 0)}, 503 busy: {up5xx.get(503, 0)}, other 5xx: "
+          f"{sum(c for code, c in up5xx.items() if code not in (500, 503))})")
+    print(f"sessions stored:           {run.stored} of {args.n} (read back: {len(run.created)}; analysed done "
+          f"{run.done}, failed {len(run.failed)})")
+    if run.latencies:
+        p50, p95 = percentile(run.latencies, 50), percentile(run.latencies, 95)
+        print(f"upload latency:            p50 {p50:.2f} s, p95 {p95:.2f} s, max {max(run.latencies):.2f} s  "
+              f"({len(run.latencies)} uploads)")
+    print(f"all uploads answered:      {run.t_uploaded - run.t_start:.1f} s after the first was sent")
+    if run.t_done is not None:
+        wall = run.t_done - run.t_start
+        print(f"all analysed:              {wall:.1f} s after the first upload was sent "
+              f"({run.t_done - run.t_uploaded:.1f} s after the last upload answered)")
+        print(f"analyses per minute:       {run.done / wall * 60:.1f} (wall clock, first upload → last analysis)")
+    if len(run.started) >= 2:
+        span = (max(run.finished) - min(run.started)).total_seconds()
+        if span > 0:
+            print(f"analyses per minute:       {len(run.finished) / span * 60:.1f} (server: first start → last "
+                  f"finish, {span:.1f} s)")
+        print(f"per analysis (server):     queue wait mean {statistics.mean(run.waits):.1f} s (max "
+              f"{max(run.waits):.1f} s), run time mean {statistics.mean(run.runs):.2f} s (min {min(run.runs):.2f}, "
+              f"max {max(run.runs):.2f} s)")
+    load = os.getloadavg()
+    print(f"load average after:        {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="genulab-load-"))
     data = tmp / "data"
     env = {k: v for k, v in os.environ.items() if not k.startswith("GENULAB_")}
@@ -122,159 +291,35 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     procs: list[Process] = []
-    problems: list[str] = []
+    run = Run()
     try:
         server = Process(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
         procs.append(server)
         for w in range(args.workers):
             procs.append(Process(["worker", "--workers", "1"], env, tmp / f"worker-{w + 1}.log"))
-        deadline = time.monotonic() + 120
-        while True:
-            if server.proc.poll() is not None:
-                print(f"genulab serve exited ({server.proc.returncode}):\n{server.log()[-4000:]}")
-                return 1
-            try:
-                if httpx.get(base + "/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                print(f"genulab serve did not answer within 120 s:\n{server.log()[-4000:]}")
-                return 1
-            time.sleep(0.2)
-
+        if not _wait_healthy(server, base):
+            return 1
         limits = httpx.Limits(max_connections=args.concurrency + 4, max_keepalive_connections=args.concurrency + 4)
-        client = httpx.Client(base_url=base, timeout=httpx.Timeout(600.0, connect=30.0), limits=limits)
-        client.post("/api/auth/login", json={"email": EMAIL, "password": PASSWORD}).raise_for_status()
-        csrf = {"X-CSRF-Token": client.cookies["csrftoken"]}
-        patients = []
-        for k in range(PATIENTS):
-            rp = client.post("/api/patients", json={"display_name": f"Load Patient {k + 1}"}, headers=csrf)
-            rp.raise_for_status()
-            patients.append(rp.json()["id"])
-
-        statuses: Counter = Counter()
-
-        def upload(s: dict) -> dict:
-            pid = patients[s["index"] % PATIENTS]
-            t0 = time.monotonic()
-            try:
-                resp = client.post(f"/api/patients/{pid}/sessions", headers=csrf,
-                                   files=[("files", (s["path"].name, s["bytes"], "text/csv"))],
-                                   data={"side": s["side"], "task": s["task"]})
-            except httpx.HTTPError as exc:
-                return {"index": s["index"], "status": None, "latency": time.monotonic() - t0, "error": repr(exc)}
-            out = {"index": s["index"], "status": resp.status_code, "latency": time.monotonic() - t0,
-                   "end": time.monotonic()}
-            if resp.status_code == 201:
-                out["session_id"] = resp.json()["id"]
-            else:
-                out["error"] = resp.text[:300]
-            return out
-
-        print(f"uploading {args.n} sessions, {args.concurrency} at a time …", flush=True)
-        t_start = time.monotonic()
-        with ThreadPoolExecutor(max_workers=args.concurrency) as pool:
-            results = list(pool.map(upload, sessions))
-        t_uploaded = time.monotonic()
-        for res in results:
-            statuses[res["status"]] += 1
-            if res["status"] != 201:
-                problems.append(f"upload {res['index']}: {res['status']} {res.get('error', '')}")
-        upload_statuses = Counter(res["status"] for res in results)
-        created = {res["session_id"] for res in results if "session_id" in res}
-        latencies = [res["latency"] for res in results if res["status"] == 201]
-        n5xx = sum(c for code, c in statuses.items() if code is not None and code >= 500)
-
-        # wait for every analysis: one request per patient lists its sessions with their newest status
-        seen: dict[int, str] = {}
-        t_done = None
-        wait_deadline = time.monotonic() + args.timeout
-        while time.monotonic() < wait_deadline:
-            for pid in patients:
-                rp = client.get(f"/api/patients/{pid}")
-                statuses[rp.status_code] += 1
-                if rp.status_code >= 500:
-                    n5xx += 1
-                if rp.status_code == 200:
-                    for brief in rp.json()["sessions"]:
-                        seen[brief["id"]] = brief["status"]
-            if created and all(seen.get(sid) in ("done", "failed") for sid in created):
-                t_done = time.monotonic()
-                break
-            time.sleep(0.5)
-        if t_done is None:
-            pending = sorted(sid for sid in created if seen.get(sid) not in ("done", "failed"))
-            problems.append(f"{len(pending)} analyses not finished within {args.timeout:.0f} s: {pending[:10]}")
-
-        # read every created session back; server-side analysis times
-        started, finished, waits, runs, failed = [], [], [], [], []
-        for sid in sorted(created):
-            rs = client.get(f"/api/sessions/{sid}")
-            statuses[rs.status_code] += 1
-            if rs.status_code >= 500:
-                n5xx += 1
-            if rs.status_code != 200:
-                problems.append(f"session {sid}: GET {rs.status_code}")
-                continue
-            a = rs.json()["analysis"]
-            if a["status"] == "failed":
-                failed.append(sid)
-                problems.append(f"session {sid}: analysis failed: {a['error_message']}")
-            req, st, fin = parse_time(a["requested_at"]), parse_time(a["started_at"]), parse_time(a["finished_at"])
-            if st and fin:
-                started.append(st)
-                finished.append(fin)
-                waits.append((st - req).total_seconds())
-                runs.append((fin - st).total_seconds())
-        stored = sum(pt["session_count"] for pt in client.get("/api/patients").json() if pt["id"] in patients)
-        done = sum(1 for sid in created if seen.get(sid) == "done")
-        client.close()
+        with httpx.Client(base_url=base, timeout=httpx.Timeout(600.0, connect=30.0), limits=limits) as client:
+            csrf, patients = _login_and_patients(client)
+            _upload_all(client, csrf, patients, sessions, args.concurrency, run)
+            _wait_analysed(client, patients, args.timeout, run)
+            _read_back(client, patients, run)
     finally:
         for proc in reversed(procs):
             proc.stop(30)
 
-    if n5xx:
-        problems.insert(0, f"{n5xx} responses were 5xx")
-    if stored != args.n:
-        problems.append(f"{stored} sessions stored, expected {args.n}")
+    if run.n5xx:
+        run.problems.insert(0, f"{run.n5xx} responses were 5xx")
+    if run.stored != args.n:
+        run.problems.append(f"{run.stored} sessions stored, expected {args.n}")
     for proc in procs:
-        log = proc.log_path.read_text(errors="replace")
-        if "Traceback" in log:
-            problems.append(f"traceback in {proc.log_path.name}")
-
-    print()
-    print(f"HTTP statuses (uploads, polling, read-back): {dict(sorted(statuses.items(), key=lambda kv: str(kv[0])))}")
-    print(f"5xx responses:             {n5xx}")
-    up5xx = {code: c for code, c in upload_statuses.items() if code is not None and code >= 500}
-    print(f"uploads ({args.n}, {args.concurrency} at a time): "
-          f"{dict(sorted(upload_statuses.items(), key=lambda kv: str(kv[0])))}; 5xx {sum(up5xx.values())} "
-          f"(500: {up5xx.get(500, 0)}, 503 busy: {up5xx.get(503, 0)}, other 5xx: "
-          f"{sum(c for code, c in up5xx.items() if code not in (500, 503))})")
-    print(f"sessions stored:           {stored} of {args.n} (read back: {len(created)}; analysed done {done}, "
-          f"failed {len(failed)})")
-    if latencies:
-        p50, p95 = percentile(latencies, 50), percentile(latencies, 95)
-        print(f"upload latency:            p50 {p50:.2f} s, p95 {p95:.2f} s, max {max(latencies):.2f} s  "
-              f"({len(latencies)} uploads)")
-    print(f"all uploads answered:      {t_uploaded - t_start:.1f} s after the first was sent")
-    if t_done is not None:
-        wall = t_done - t_start
-        print(f"all analysed:              {wall:.1f} s after the first upload was sent "
-              f"({t_done - t_uploaded:.1f} s after the last upload answered)")
-        print(f"analyses per minute:       {done / wall * 60:.1f} (wall clock, first upload → last analysis)")
-    if len(started) >= 2:
-        span = (max(finished) - min(started)).total_seconds()
-        if span > 0:
-            print(f"analyses per minute:       {len(finished) / span * 60:.1f} (server: first start → last finish, "
-                  f"{span:.1f} s)")
-        print(f"per analysis (server):     queue wait mean {statistics.mean(waits):.1f} s (max {max(waits):.1f} s), "
-              f"run time mean {statistics.mean(runs):.2f} s (min {min(runs):.2f}, max {max(runs):.2f} s)")
-    load = os.getloadavg()
-    print(f"load average after:        {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    if problems:
-        print(f"PROBLEMS ({len(problems)}):")
-        for line in problems[:30]:
+        if "Traceback" in proc.log_path.read_text(errors="replace"):
+            run.problems.append(f"traceback in {proc.log_path.name}")
+    _print_summary(args, run)
+    if run.problems:
+        print(f"PROBLEMS ({len(run.problems)}):")
+        for line in run.problems[:30]:
             print(f"  {line}")
         print(f"logs kept in {tmp}")
         return 1
@@ -284,7 +329,6 @@ def main(argv: list[str] | None = None) -> int:  # noqa: C901 (issue 16: to be s
     else:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

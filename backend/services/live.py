@@ -359,6 +359,30 @@ class LiveCapture:
 # the registry
 # ----------------------------------------------------------------------------------------------------
 
+
+def check_capture_request(req: CaptureRequest, offered: list[str]) -> None:
+    """Validate and normalise ``req`` in place (device ids in their canonical form): :class:`LiveError`
+    "invalid" naming the field, before any port is touched."""
+    from backend.devices.xbus import format_device_id, parse_device_id
+
+    ids = {}
+    for name in ("thigh_id", "shank_id"):
+        try:
+            ids[name] = parse_device_id(getattr(req, name))
+        except ValueError as exc:
+            raise LiveError("invalid", f"{name}: {exc}") from None
+    if ids["thigh_id"] == ids["shank_id"]:
+        raise LiveError("invalid", f"shank_id: the thigh and shank ids are the same ({req.shank_id})")
+    req.thigh_id, req.shank_id = format_device_id(ids["thigh_id"]), format_device_id(ids["shank_id"])
+    if req.port2 is not None and req.port2 == req.port:
+        raise LiveError("invalid", "port2: the second MTi must be on another port than port")
+    for name, p in (("port", req.port), ("port2", req.port2)):
+        if p is not None and p not in offered:
+            listing = ", ".join(offered) if offered else "none are connected"
+            raise LiveError("invalid", f"{name}: {p} is not a serial port offered for live recording "
+                                       f"on this server (offered: {listing})")
+
+
 class LiveRegistry:
     """The captures of this API process.  One capture per serial port while it records; every look-up is
     by clinic (another clinic's capture does not exist: :class:`LiveError` "not_found")."""
@@ -413,33 +437,29 @@ class LiveRegistry:
             return self._captures.get(capture_id)
 
     # ---- start / discard
-    def start(self, req: CaptureRequest, *, clinic_id: int, user_id: int, offered: list[str]) -> LiveCapture:  # noqa: C901 (issue 16: to be split into steps)
+    def start(self, req: CaptureRequest, *, clinic_id: int, user_id: int, offered: list[str]) -> LiveCapture:
         """Reserve the port(s), connect and start recording (blocks while the device is configured:
         run it in a worker thread).  :class:`LiveError` with a one-line reason on failure."""
-        from backend.devices.recorder import Recorder, RecorderError
-        from backend.devices.serial_link import LinkError
-        from backend.devices.xbus import format_device_id, parse_device_id
-
+        check_capture_request(req, offered)
         ports = [p for p in (req.port, req.port2) if p]
-        ids = {}
-        for name in ("thigh_id", "shank_id"):
-            try:
-                ids[name] = parse_device_id(getattr(req, name))
-            except ValueError as exc:
-                raise LiveError("invalid", f"{name}: {exc}") from None
-        if ids["thigh_id"] == ids["shank_id"]:
-            raise LiveError("invalid", f"shank_id: the thigh and shank ids are the same ({req.shank_id})")
-        req.thigh_id, req.shank_id = format_device_id(ids["thigh_id"]), format_device_id(ids["shank_id"])
-        if req.port2 is not None and req.port2 == req.port:
-            raise LiveError("invalid", "port2: the second MTi must be on another port than port")
-        for name, p in (("port", req.port), ("port2", req.port2)):
-            if p is not None and p not in offered:
-                listing = ", ".join(offered) if offered else "none are connected"
-                raise LiveError("invalid", f"{name}: {p} is not a serial port offered for live recording "
-                                           f"on this server (offered: {listing})")
         cap = LiveCapture(id=secrets.token_hex(8), clinic_id=clinic_id, user_id=user_id, request=req,
                           directory=self.root / "pending")
+        self._reserve_ports(cap, ports)
         claimed = False
+        try:
+            cap.directory = self.root / cap.id
+            cap.directory.mkdir(parents=True, exist_ok=False)
+            if self.shared is not None:
+                self._claim_shared(cap)
+                claimed = True
+            self._connect(cap)
+        except BaseException:
+            self._undo_start(cap, ports, claimed)
+            raise
+        log.info("live capture %s started on %s (clinic %s)", cap.id, ", ".join(ports), clinic_id)
+        return cap
+
+    def _reserve_ports(self, cap: LiveCapture, ports: list[str]) -> None:
         with self._lock:
             self._prune()
             for p in ports:
@@ -449,51 +469,52 @@ class LiveRegistry:
             for p in ports:
                 self._ports[p] = cap.id
             self._captures[cap.id] = cap
-        try:
-            cap.directory = self.root / cap.id
-            cap.directory.mkdir(parents=True, exist_ok=False)
-            if self.shared is not None:
-                # owned from before its row exists (so no other process takes it for an orphan), and the
-                # row with its ports committed before the device is touched (a second start on a port from
-                # any process is a 409)
-                from backend.services.live_shared import take_owner_lock
 
-                cap.owner_lock = take_owner_lock(cap.directory)
-                for other in list(self._captures.values()):       # finished here: their ports are free
-                    if other is not cap and other.recorder is not None and other.finished:
-                        self.shared.release_ports(other.id)
-                self.shared.claim(cap)
-                claimed = True
+    def _claim_shared(self, cap: LiveCapture) -> None:
+        # owned from before its row exists (so no other process takes it for an orphan), and the row with its
+        # ports committed before the device is touched (a second start on a port from any process is a 409)
+        from backend.services.live_shared import take_owner_lock
+
+        cap.owner_lock = take_owner_lock(cap.directory)
+        for other in list(self._captures.values()):       # finished here: their ports are free
+            if other is not cap and other.recorder is not None and other.finished:
+                self.shared.release_ports(other.id)
+        self.shared.claim(cap)
+
+    def _connect(self, cap: LiveCapture) -> None:
+        from backend.devices.recorder import Recorder, RecorderError
+        from backend.devices.serial_link import LinkError
+
+        req = cap.request
+        try:
+            rec = Recorder(req.port, req.thigh_id, req.shank_id, req.rate_hz, cap.csv_path, port2=req.port2,
+                           duration_s=MAX_CAPTURE_S, kind=req.kind, connect_timeout_s=CONNECT_TIMEOUT_S)
+            rec.start()
+        except ValueError as exc:              # kind (the schema already restricts it)
+            raise LiveError("invalid", f"kind: {exc}") from None
+        except (RecorderError, LinkError) as exc:
+            raise LiveError("invalid", api_message(str(exc))) from None
+        cap.started_at = utcnow()
+        cap.recorder = rec
+        cap.start_preview()
+        if self.shared is not None:
+            self.shared.publish(cap)
+
+    def _undo_start(self, cap: LiveCapture, ports: list[str], claimed: bool) -> None:
+        """A start that failed part-way leaves nothing behind: ports, registry entry, row, lock, directory."""
+        with self._lock:
+            self._captures.pop(cap.id, None)
+            for p in ports:
+                if self._ports.get(p) == cap.id:
+                    del self._ports[p]
+        if claimed:
             try:
-                rec = Recorder(req.port, req.thigh_id, req.shank_id, req.rate_hz, cap.csv_path, port2=req.port2,
-                               duration_s=MAX_CAPTURE_S, kind=req.kind, connect_timeout_s=CONNECT_TIMEOUT_S)
-                rec.start()
-            except ValueError as exc:              # kind (the schema already restricts it)
-                raise LiveError("invalid", f"kind: {exc}") from None
-            except (RecorderError, LinkError) as exc:
-                raise LiveError("invalid", api_message(str(exc))) from None
-            cap.started_at = utcnow()
-            cap.recorder = rec
-            cap.start_preview()
-            if self.shared is not None:
-                self.shared.publish(cap)
-        except BaseException:
-            with self._lock:
-                self._captures.pop(cap.id, None)
-                for p in ports:
-                    if self._ports.get(p) == cap.id:
-                        del self._ports[p]
-            if claimed:
-                try:
-                    self.shared.forget(cap)
-                except Exception:
-                    log.warning("live capture %s: could not remove its row", cap.id, exc_info=True)
-            cap.release_ownership()
-            if cap.directory.name == cap.id:
-                shutil.rmtree(cap.directory, ignore_errors=True)
-            raise
-        log.info("live capture %s started on %s (clinic %s)", cap.id, ", ".join(ports), clinic_id)
-        return cap
+                self.shared.forget(cap)
+            except Exception:
+                log.warning("live capture %s: could not remove its row", cap.id, exc_info=True)
+        cap.release_ownership()
+        if cap.directory.name == cap.id:
+            shutil.rmtree(cap.directory, ignore_errors=True)
 
     def discard(self, cap: LiveCapture) -> None:
         """Stop it and forget it; its files are deleted unless it was stored (then the raw logs stay)."""

@@ -423,7 +423,127 @@ def _back_when_busy(db_factory, analysis_id: int, me: str, exc: BaseException) -
     return "busy"
 
 
-def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: Path, *,  # noqa: C901 (issue 16: to be split into steps)
+@dataclass(frozen=True)
+class _JobInputs:
+    """What an analysis job reads from the database before it starts (the session is not held meanwhile)."""
+
+    stored: list[tuple[int, str]]          # (upload file id, client filename) in upload order
+    side: str
+    task: str
+    thigh_id: str | None
+    shank_id: str | None
+    previous_cycles: tuple[list, list]     # the current analysis' cycles and exclusions (carried over)
+    alignment_doc: dict | None             # the newest saved photo alignment, None: default calibration
+    alignment_id: int | None
+
+
+def _load_job(db_factory: sessionmaker[Session], analysis_id: int) -> _JobInputs:
+    with db_factory() as db:
+        analysis = db.get(Analysis, analysis_id)
+        sess = db.get(RecordingSession, analysis.session_id)
+        files = db.scalars(select(UploadFile).where(UploadFile.session_id == sess.id)
+                           .order_by(UploadFile.position)).all()
+        previous = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
+        # the newest saved photo alignment (backend/services/photos.py), None: default calibration
+        saved = db.scalar(select(SessionAlignment).where(SessionAlignment.session_id == sess.id,
+                                                         SessionAlignment.removed_at.is_(None))
+                          .order_by(SessionAlignment.id.desc()).limit(1))
+        return _JobInputs(
+            stored=[(f.id, f.filename) for f in files], side=sess.side, task=sess.task, thigh_id=sess.thigh_id,
+            shank_id=sess.shank_id,
+            previous_cycles=(previous.cycles or [], previous.excluded_cycles or []) if previous else ([], []),
+            alignment_doc=saved.document if saved is not None else None,
+            alignment_id=saved.id if saved is not None else None)
+
+
+def _progress_reporter(db_factory: sessionmaker[Session], analysis_id: int, me: str,
+                       stop: threading.Event | None) -> Callable[..., None]:
+    """``progress(stage, fraction, force=False)``: stores the stage and % (at most every 0.2 s unless
+    forced); raises :class:`JobHandedBack` once ``stop`` is set."""
+    last_report = [0.0]
+
+    def progress(stage: str, fraction: float, force: bool = False) -> None:
+        if stop is not None and stop.is_set():
+            raise JobHandedBack(analysis_id)
+        now = time.monotonic()
+        if not force and now - last_report[0] < 0.2:
+            return
+        last_report[0] = now
+        with db_factory() as db:
+            db.execute(update(Analysis).where(Analysis.id == analysis_id, Analysis.worker == me)
+                       .values(stage=stage[:40], progress_pct=round(100.0 * fraction, 1), heartbeat_at=utcnow()))
+            db.commit()
+
+    return progress
+
+
+def _read_stored_recording(db_factory: sessionmaker[Session], tmp_root: Path, job: _JobInputs) -> Recording:
+    """The session's stored upload, staged chunk by chunk and parsed; the staging is gone on return."""
+    staging = None
+    try:
+        with db_factory() as db:
+            try:
+                staging, staged = stage_stored_files(db, tmp_root, job.stored)
+            except upload_store.StoredFileDamaged as exc:
+                raise UploadRejected(f"{exc}; upload the recording again") from None
+        return parse_staged(staged, thigh_id=job.thigh_id, shank_id=job.shank_id)[1]
+    finally:                   # the recording is in memory: the copy on disk is not needed any more
+        if staging is not None:
+            staging.cleanup()
+
+
+def _photo_alignment(job: _JobInputs):
+    if job.alignment_doc is None:
+        return None
+    from backend.photo.alignment_file import alignment_from_document
+
+    try:
+        return alignment_from_document(job.alignment_doc, f"photo alignment {job.alignment_id}")
+    except FormatError as exc:
+        raise UploadRejected(str(exc)) from None
+
+
+def _analyse_and_store(db_factory: sessionmaker[Session], analysis_id: int, me: str, job: _JobInputs,
+                       recording: Recording, progress: Callable[..., None]) -> str:
+    from estimator import __version__
+    from estimator.analysis import analyze
+    from estimator.repetitions import find_cycles, flag_outlier_cycles
+
+    alignment = _photo_alignment(job)
+    # the estimator reports 0..1 per stage; parsing took the first 5 %, storing takes the last 2 %
+    kin = analyze(recording, side=job.side, alignment=alignment,
+                  progress=lambda st, fr: progress(st, 0.05 + 0.93 * fr, force=True))
+    found = find_cycles(job.task, kin.time_s, kin.flexion_deg, shank_gyr=recording.shank_gyr,
+                        q_shank_sensor_segment=kin.q_shank_sensor_segment)
+    cycles = [c.to_dict() for c in flag_outlier_cycles(kin.time_s, kin.flexion_deg, kin.flexion_sd_deg, found)]
+    warnings = warning_dicts(list(recording.warnings) + list(kin.quality.warnings))
+    ok = _finish(db_factory, analysis_id, me, status="done", stage="done", progress_pct=100.0,
+                 estimator_version=__version__, result_npz=encode_result(kin),
+                 quality=_jsonable(kin.quality.to_dict()), warnings=warnings, cycles=_jsonable(cycles),
+                 excluded_cycles=carry_over_exclusions(*job.previous_cycles, cycles), alignment_id=job.alignment_id)
+    return "done" if ok else "superseded"
+
+
+def _failed(db_factory: sessionmaker[Session], analysis_id: int, me: str, exc: Exception) -> str:
+    """The job stopped with ``exc``: back to the queue when the database is overloaded ("busy"), else
+    failed with the user's reason (:class:`UploadRejected`) or the internal error named."""
+    if overload_reason(exc) is not None:
+        return _back_when_busy(db_factory, analysis_id, me, exc)
+    if isinstance(exc, UploadRejected):
+        message = str(exc)
+    else:
+        log.exception("analysis %s failed", analysis_id, exc_info=exc)
+        message = f"the analysis stopped with an internal error ({type(exc).__name__}: {exc})"
+    try:
+        _finish(db_factory, analysis_id, me, status="failed", stage="failed", error_message=message)
+    except Exception as busy:
+        if overload_reason(busy) is None:
+            raise
+        return _back_when_busy(db_factory, analysis_id, me, busy)
+    return "failed"
+
+
+def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: Path, *,
                  heartbeat_s: float = 2.0, me: str | None = None, stop: threading.Event | None = None) -> str:
     """Run one queued analysis to done/failed.  Returns the final status, or "skipped" when the analysis
     was not queued (another worker has it, or it was already finished: duplicates in the queue are harmless).
@@ -443,92 +563,18 @@ def run_analysis(db_factory: sessionmaker[Session], analysis_id: int, tmp_root: 
         return "skipped"
     beat = _Heartbeat(db_factory, analysis_id, me, heartbeat_s)
     beat.start()
-    last_report = [0.0]
-
-    def progress(stage: str, fraction: float, force: bool = False) -> None:
-        if stop is not None and stop.is_set():
-            raise JobHandedBack(analysis_id)
-        now = time.monotonic()
-        if not force and now - last_report[0] < 0.2:
-            return
-        last_report[0] = now
-        with db_factory() as db:
-            db.execute(update(Analysis).where(Analysis.id == analysis_id, Analysis.worker == me)
-                       .values(stage=stage[:40], progress_pct=round(100.0 * fraction, 1), heartbeat_at=utcnow()))
-            db.commit()
-
-    staging = None
+    progress = _progress_reporter(db_factory, analysis_id, me, stop)
     try:
-        with db_factory() as db:
-            analysis = db.get(Analysis, analysis_id)
-            sess = db.get(RecordingSession, analysis.session_id)
-            files = db.scalars(select(UploadFile).where(UploadFile.session_id == sess.id)
-                               .order_by(UploadFile.position)).all()
-            stored = [(f.id, f.filename) for f in files]
-            side, task, thigh_id, shank_id = sess.side, sess.task, sess.thigh_id, sess.shank_id
-            previous = db.get(Analysis, sess.current_analysis_id) if sess.current_analysis_id else None
-            previous_cycles = (previous.cycles or [], previous.excluded_cycles or []) if previous else ([], [])
-            # the newest saved photo alignment (backend/services/photos.py), None: default calibration
-            saved = db.scalar(select(SessionAlignment).where(SessionAlignment.session_id == sess.id,
-                                                             SessionAlignment.removed_at.is_(None))
-                              .order_by(SessionAlignment.id.desc()).limit(1))
-            alignment_doc, alignment_id = (saved.document, saved.id) if saved is not None else (None, None)
-        del files
-        with db_factory() as db:
-            try:
-                staging, staged = stage_stored_files(db, tmp_root, stored)
-            except upload_store.StoredFileDamaged as exc:
-                raise UploadRejected(f"{exc}; upload the recording again") from None
-        _, recording = parse_staged(staged, thigh_id=thigh_id, shank_id=shank_id)
-        staging.cleanup()          # the recording is in memory: the copy on disk is not needed any more
+        job = _load_job(db_factory, analysis_id)
+        recording = _read_stored_recording(db_factory, tmp_root, job)
         progress("parsed", 0.05, force=True)
-
-        from estimator import __version__
-        from estimator.analysis import analyze
-
-        alignment = None
-        if alignment_doc is not None:
-            from backend.photo.alignment_file import alignment_from_document
-
-            try:
-                alignment = alignment_from_document(alignment_doc, f"photo alignment {alignment_id}")
-            except FormatError as exc:
-                raise UploadRejected(str(exc)) from None
-        # the estimator reports 0..1 per stage; parsing took the first 5 %, storing takes the last 2 %
-        kin = analyze(recording, side=side, alignment=alignment,
-                      progress=lambda st, fr: progress(st, 0.05 + 0.93 * fr, force=True))
-        from estimator.repetitions import find_cycles, flag_outlier_cycles
-
-        found = find_cycles(task, kin.time_s, kin.flexion_deg, shank_gyr=recording.shank_gyr,
-                            q_shank_sensor_segment=kin.q_shank_sensor_segment)
-        cycles = [c.to_dict() for c in flag_outlier_cycles(kin.time_s, kin.flexion_deg, kin.flexion_sd_deg, found)]
-        warnings = warning_dicts(list(recording.warnings) + list(kin.quality.warnings))
-        ok = _finish(db_factory, analysis_id, me, status="done", stage="done", progress_pct=100.0,
-                     estimator_version=__version__, result_npz=encode_result(kin),
-                     quality=_jsonable(kin.quality.to_dict()), warnings=warnings, cycles=_jsonable(cycles),
-                     excluded_cycles=carry_over_exclusions(*previous_cycles, cycles), alignment_id=alignment_id)
-        return "done" if ok else "superseded"
+        return _analyse_and_store(db_factory, analysis_id, me, job, recording, progress)
     except JobHandedBack:
         return "handed back" if hand_back(db_factory, analysis_id, me) else "superseded"
     except Exception as exc:
-        if overload_reason(exc) is not None:
-            return _back_when_busy(db_factory, analysis_id, me, exc)
-        if isinstance(exc, UploadRejected):
-            message = str(exc)
-        else:
-            log.exception("analysis %s failed", analysis_id)
-            message = f"the analysis stopped with an internal error ({type(exc).__name__}: {exc})"
-        try:
-            _finish(db_factory, analysis_id, me, status="failed", stage="failed", error_message=message)
-        except Exception as busy:
-            if overload_reason(busy) is None:
-                raise
-            return _back_when_busy(db_factory, analysis_id, me, busy)
-        return "failed"
+        return _failed(db_factory, analysis_id, me, exc)
     finally:
         beat.stop_event.set()
-        if staging is not None:
-            staging.cleanup()
         sweep_stale_staging(tmp_root)      # what a killed job on this data dir left behind
         from backend.memory import release_memory
 

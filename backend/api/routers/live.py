@@ -15,6 +15,7 @@ import logging
 import shutil
 import threading
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -523,35 +524,81 @@ async def _deny(websocket: WebSocket, status: int, detail: str) -> None:
         await websocket.close(code=1008, reason=detail[:120])
 
 
-@router.websocket("/live/{capture_id}/ws")
-async def live_ws(websocket: WebSocket, capture_id: str) -> None:  # noqa: C901 (issue 16: to be split into steps)
-    """Pushes ``{"type": "preview", …}`` about 4 times a second (the decimated raw rows since the last
-    message, the flexion preview of the last 10 s, a compact status), then ``{"type": "end", …}`` and
-    closes (1000) when the capture has ended and everything was sent.  Authenticated by the session
-    cookie; the Origin must match the Host."""
+@dataclass
+class _Admitted:
+    """A live WebSocket past its checks: the capture (None: another process runs it), the login and its
+    entry in the logout registry."""
+
+    cap: LiveCapture | None
+    token: str | None
+    clinic_id: int
+    entry: object
+
+
+async def _admit(websocket: WebSocket, capture_id: str) -> _Admitted | None:
+    """Check the Origin, the login and the capture, register the socket for logout and accept it; None when
+    the handshake was refused (already answered)."""
     problem = origin_problem(websocket.headers.get("origin"), websocket.headers.get("host"))
     if problem:
-        return await _deny(websocket, 403, problem)
+        await _deny(websocket, 403, problem)
+        return None
     token = websocket.cookies.get(SESSION_COOKIE)
     login = await run_in_threadpool(_login_of, websocket.app, token)
     if login is None:
-        return await _deny(websocket, 401, "not logged in (or the login has expired)")
+        await _deny(websocket, 401, "not logged in (or the login has expired)")
+        return None
     try:
-        cap, row = await run_in_threadpool(_find, _registry(websocket.app), capture_id, login[1])
+        cap, _row = await run_in_threadpool(_find, _registry(websocket.app), capture_id, login[1])
     except LiveError as exc:
-        return await _deny(websocket, 404, str(exc))
+        await _deny(websocket, 404, str(exc))
+        return None
     # logout (or a password change) in this process closes the socket at once: registered before the
     # login is checked once more, so that a logout in between is not missed
     sockets = login_sockets(websocket.app)
     entry = sockets.opened(token, login[0])
     if await run_in_threadpool(_login_of, websocket.app, token) is None:
         sockets.closed(entry)
-        return await _deny(websocket, 401, "not logged in (or the login has expired)")
+        await _deny(websocket, 401, "not logged in (or the login has expired)")
+        return None
     try:
         await websocket.accept()
     except BaseException:
         sockets.closed(entry)
         raise
+    return _Admitted(cap, token, login[1], entry)
+
+
+async def _push(websocket: WebSocket, capture_id: str, who: _Admitted, cursor: int) -> tuple[int, bool]:
+    """Send one preview message (and the end message when the capture is over); returns the new cursor
+    and whether the socket was closed."""
+    cap = who.cap
+    if cap is None:                  # another process runs it: its status from the database
+        row = await run_in_threadpool(_registry(websocket.app).shared.row, capture_id, who.clinic_id)
+        if row is None or row.state in CLOSED:
+            await websocket.send_text(json.dumps(_row_end_message(capture_id, row), default=str))
+            await websocket.close(code=1000)
+            return cursor, True
+        await websocket.send_text(json.dumps(_row_preview_message(row), allow_nan=False, default=str))
+        return cursor, False
+    drained = cap.drained(cursor) or cap.discarded
+    msg, cursor = await run_in_threadpool(cap.preview_message, cursor)
+    await websocket.send_text(json.dumps(msg, allow_nan=False))
+    if drained:
+        await websocket.send_text(json.dumps(cap.end_message(), default=str))
+        await websocket.close(code=1000)
+        return cursor, True
+    return cursor, False
+
+
+@router.websocket("/live/{capture_id}/ws")
+async def live_ws(websocket: WebSocket, capture_id: str) -> None:
+    """Pushes ``{"type": "preview", …}`` about 4 times a second (the decimated raw rows since the last
+    message, the flexion preview of the last 10 s, a compact status), then ``{"type": "end", …}`` and
+    closes (1000) when the capture has ended and everything was sent.  Authenticated by the session
+    cookie; the Origin must match the Host."""
+    who = await _admit(websocket, capture_id)
+    if who is None:
+        return
     gone = asyncio.Event()
 
     async def watch_client() -> None:
@@ -565,33 +612,19 @@ async def live_ws(websocket: WebSocket, capture_id: str) -> None:  # noqa: C901 
             gone.set()
 
     reader = asyncio.create_task(watch_client())
-    cursor = cap.buffer.cursor_for_window(10.0) if cap is not None else 0
+    cursor = who.cap.buffer.cursor_for_window(10.0) if who.cap is not None else 0
     next_check = time.monotonic() + RECHECK_LOGIN_S
-    shared = _registry(websocket.app).shared
     try:
         while not gone.is_set():
-            if entry.ended.is_set():
+            if who.entry.ended.is_set():
                 await websocket.close(code=CLOSE_LOGGED_OUT, reason="logged out")
                 return
-            if cap is None:                  # another process runs it: its status from the database
-                row = await run_in_threadpool(shared.row, capture_id, login[1])
-                if row is None or row.state in CLOSED:
-                    end = _row_end_message(capture_id, row)
-                    await websocket.send_text(json.dumps(end, default=str))
-                    await websocket.close(code=1000)
-                    return
-                await websocket.send_text(json.dumps(_row_preview_message(row), allow_nan=False, default=str))
-            else:
-                drained = cap.drained(cursor) or cap.discarded
-                msg, cursor = await run_in_threadpool(cap.preview_message, cursor)
-                await websocket.send_text(json.dumps(msg, allow_nan=False))
-                if drained:
-                    await websocket.send_text(json.dumps(cap.end_message(), default=str))
-                    await websocket.close(code=1000)
-                    return
+            cursor, closed = await _push(websocket, capture_id, who, cursor)
+            if closed:
+                return
             if time.monotonic() >= next_check:
                 next_check = time.monotonic() + RECHECK_LOGIN_S
-                if await run_in_threadpool(_login_of, websocket.app, token) is None:
+                if await run_in_threadpool(_login_of, websocket.app, who.token) is None:
                     await websocket.close(code=CLOSE_LOGGED_OUT, reason="not logged in (or the login has expired)")
                     return
             try:
@@ -607,5 +640,5 @@ async def live_ws(websocket: WebSocket, capture_id: str) -> None:  # noqa: C901 
         except Exception:
             pass
     finally:
-        sockets.closed(entry)
+        login_sockets(websocket.app).closed(who.entry)
         reader.cancel()

@@ -133,11 +133,9 @@ if os.environ.get(URL_ENV):             # loaded by `schemathesis run` as its ho
     def _text_kind(alphabet) -> str:
         return "surrogate" if alphabet is _SURROGATE else "nul" if alphabet is _CONTROL else "control"
 
-    @schemathesis.hook
-    def map_case(context, case):  # noqa: C901 (issue 16: to be split into steps)
-        if _rng.random() < 0.5:
-            return case
-        choices = []            # (location, key or path, current value)
+    def _injection_points(case) -> list:
+        """(location, key or path, current value) of every value the hook may replace."""
+        choices = []
         for k, v in (case.path_parameters or {}).items():
             if isinstance(v, int) and not isinstance(v, bool):
                 choices.append(("path", k, v))
@@ -151,28 +149,37 @@ if os.environ.get(URL_ENV):             # loaded by `schemathesis run` as its ho
             choices.extend(("body", p, v) for p, v in _leaves(body))
         elif isinstance(body, dict):               # a form: text fields only (the files stay)
             choices.extend(("form", k, v) for k, v in body.items() if isinstance(v, str))
-        if not choices:
-            return case
-        where, key, value = _rng.choice(choices)
+        return choices
+
+    def _bad_value(where: str, value) -> tuple:
+        """(the replacement, its kind for the injected header)."""
         if isinstance(value, str):
             alphabet = _SURROGATE if where in ("body", "body-root") and _rng.random() < 0.3 else _CONTROL
             new, kind = _bad_text(value, alphabet), _text_kind(alphabet)
             if alphabet is _CONTROL and "\x00" not in new:
                 kind = "control"
-        elif where == "body-root":
-            new, kind = _rng.choice(_NON_FINITE), "nan"
-        elif isinstance(value, float) or (where == "body" and _rng.random() < 0.4):
-            new, kind = _rng.choice(_NON_FINITE), "nan"
-        else:
-            new, kind = _rng.choice(_BIG), "big-int"
+            return new, kind
+        if where == "body-root" or isinstance(value, float) or (where == "body" and _rng.random() < 0.4):
+            return _rng.choice(_NON_FINITE), "nan"
+        return _rng.choice(_BIG), "big-int"
+
+    @schemathesis.hook
+    def map_case(context, case):
+        if _rng.random() < 0.5:
+            return case
+        choices = _injection_points(case)
+        if not choices:
+            return case
+        where, key, value = _rng.choice(choices)
+        new, kind = _bad_value(where, value)
         if where == "path":
             case.path_parameters = {**case.path_parameters, key: new}
         elif where == "query":
             case.query = {**case.query, key: new}
         elif where == "form":
-            case.body = {**body, key: new}
+            case.body = {**case.body, key: new}
         else:
-            case.body = _replaced(body, key, new)
+            case.body = _replaced(case.body, key, new)
         case.headers = {**(case.headers or {}), INJECTED_HEADER: kind}
         return case
 
