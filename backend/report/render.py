@@ -339,11 +339,7 @@ def _comparison_table(cmp: Mapping[str, Any]) -> list[dict]:
     return out
 
 
-def build_context(inp: ReportInput) -> dict:
-    """The template's variables (strings ready to print, figures as SVG data URIs)."""
-    from backend.report import plots
-    from estimator import __version__
-
+def _check_input(inp: ReportInput) -> None:
     if inp.task not in TASK_WORDS:
         raise ReportError(f"task: expected one of {', '.join(TASK_WORDS)}, not {inp.task!r}")
     if inp.side not in SIDE_WORDS:
@@ -352,24 +348,24 @@ def build_context(inp: ReportInput) -> dict:
                if k not in inp.angles]
     if missing:
         raise ReportError(f"angles: missing {', '.join(missing)}")
-    warning_pairs = _warning_pairs(inp.warnings)
-    redact = name_redactor(inp.patient_name) if inp.pseudonymise else (lambda text: text or "")
-    generated = inp.generated_at or datetime.now(UTC)
 
+
+def _patient_block(inp: ReportInput) -> dict:
+    """The patient's rows: the pseudonym alone when pseudonymised, else name, pseudonym, record number, birth."""
     if inp.pseudonymise:
-        patient = {"label": inp.pseudonym, "rows": [("Patient (pseudonym)", inp.pseudonym)],
-                   "pseudonymised": True}
-    else:
-        rows = [("Name", inp.patient_name or "–"), ("Pseudonym", inp.pseudonym)]
-        if inp.external_id:
-            rows.append(("Record number", inp.external_id))
-        rows.append(("Date of birth", inp.date_of_birth or "not recorded"))
-        patient = {"label": inp.patient_name or inp.pseudonym, "rows": rows, "pseudonymised": False}
+        return {"label": inp.pseudonym, "rows": [("Patient (pseudonym)", inp.pseudonym)], "pseudonymised": True}
+    rows = [("Name", inp.patient_name or "–"), ("Pseudonym", inp.pseudonym)]
+    if inp.external_id:
+        rows.append(("Record number", inp.external_id))
+    rows.append(("Date of birth", inp.date_of_birth or "not recorded"))
+    return {"label": inp.patient_name or inp.pseudonym, "rows": rows, "pseudonymised": False}
 
+
+def _session_rows(inp: ReportInput) -> list[tuple[str, str]]:
     sensors = ", ".join(x for x in (f"thigh {inp.thigh_id}" if inp.thigh_id else "",
                                     f"shank {inp.shank_id}" if inp.shank_id else "") if x) or "device ids not recorded"
     fmt = FORMAT_WORDS.get(inp.format or "", inp.format or "")
-    session_rows = [
+    return [
         _date_row(inp),
         ("Task", TASK_WORDS[inp.task]),
         ("Leg", SIDE_WORDS[inp.side]),
@@ -378,8 +374,34 @@ def build_context(inp: ReportInput) -> dict:
         ("Sampling rate", f"{inp.sampling_rate_hz:.0f} Hz"),
         ("Duration", f"{inp.duration_s:.1f} s ({inp.n_samples} samples)"),
     ]
+
+
+def _comparison_block(inp: ReportInput, cmp: dict) -> dict:
+    """The left-vs-right section: table rows, definitions, each side's calibration and session."""
+    calibration_words = {"photo": "photo alignment", "standing": "standing pose"}
+    return {"rows": _comparison_table(cmp), "definition": cmp.get("symmetry_definition", ""),
+            "calibration_note": cmp.get("calibration_note") or "",
+            "calibrations": {side: calibration_words.get(cmp[side].get("calibration", ""), "–")
+                             for side in ("right", "left")},
+            "sessions": {side: {"id": cmp[side].get("session_id"),
+                                "date": _when(inp.comparison_dates.get(side)),
+                                "this": cmp[side].get("session_id") == inp.session_id}
+                         for side in ("right", "left")}}
+
+
+def build_context(inp: ReportInput) -> dict:
+    """The template's variables (strings ready to print, figures as SVG data URIs)."""
+    from backend.report import plots
+    from estimator import __version__
+
+    _check_input(inp)
+    warning_pairs = _warning_pairs(inp.warnings)
+    redact = name_redactor(inp.patient_name) if inp.pseudonymise else (lambda text: text or "")
+    generated = inp.generated_at or datetime.now(UTC)
+
+    patient = _patient_block(inp)
     calibration = _calibration(inp)
-    session_rows.append(("Calibration", calibration["title"]))
+    session_rows = _session_rows(inp) + [("Calibration", calibration["title"])]
 
     # the band's half-width as the dashboard states it beside each plot: median and widest ±2 sd (issue 14.9)
     band_half = {a: band_half_width(inp.angles[f"{a}_sd_deg"]) or (float("nan"), float("nan")) for a in ANGLES}
@@ -399,15 +421,7 @@ def build_context(inp: ReportInput) -> dict:
     cmp = inp.comparison
     if cmp and cmp.get("right") and cmp.get("left"):
         figures["comparison"] = _svg_uri(plots.comparison_svg(cmp))
-        calibration_words = {"photo": "photo alignment", "standing": "standing pose"}
-        comparison = {"rows": _comparison_table(cmp), "definition": cmp.get("symmetry_definition", ""),
-                      "calibration_note": cmp.get("calibration_note") or "",
-                      "calibrations": {side: calibration_words.get(cmp[side].get("calibration", ""), "–")
-                                       for side in ("right", "left")},
-                      "sessions": {side: {"id": cmp[side].get("session_id"),
-                                          "date": _when(inp.comparison_dates.get(side)),
-                                          "this": cmp[side].get("session_id") == inp.session_id}
-                                   for side in ("right", "left")}}
+        comparison = _comparison_block(inp, cmp)
 
     warnings = [clinician_warning(code, redact(text)) for code, text in dict.fromkeys(warning_pairs)]
     title_label = "" if (patient["label"] or "").strip() in ("", "–") else patient["label"]   # no lone dash
