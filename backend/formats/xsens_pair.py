@@ -375,6 +375,22 @@ def _fill_table(tab: SensorTable, seg: str, pos: np.ndarray, rows: slice, m: int
     return tab.to_imu(filled, tab.rate_hz)
 
 
+def _check_pairable(tabs: dict[str, SensorTable]) -> None:
+    """Each table has 2 samples or more, and the two have the same rate, clock and kind."""
+    for seg, t in tabs.items():
+        if t.n < 2:
+            where = {"file": t.name, "line": t.cut.line} if t.cut else {"file": t.name}
+            raise FormatError(f"{seg} sensor: only {t.n} sample{'s' if t.n != 1 else ''}"
+                              + (f"; {t.cut.note()}" if t.cut else ""), **where)
+    thigh, shank = tabs["thigh"], tabs["shank"]
+    if abs(thigh.rate_hz - shank.rate_hz) > RATE_TOL * thigh.rate_hz:
+        raise FormatError(f"the sensors have different rates: thigh {thigh.rate_hz:.6g} Hz "
+                          f"({thigh.rate_source}, {thigh.name}), shank {shank.rate_hz:.6g} Hz "
+                          f"({shank.rate_source}, {shank.name})", file=shank.name)
+    if thigh.clock_wrap != shank.clock_wrap or thigh.kind != shank.kind:
+        raise FormatError(f"cannot pair a {thigh.kind} with a {shank.kind}", file=shank.name)
+
+
 def pair_tables(thigh: SensorTable, shank: SensorTable) -> Recording:
     """Align the thigh and shank tables on their common clock range and build the Recording."""
     check_distinct(thigh, shank)
@@ -383,17 +399,7 @@ def pair_tables(thigh: SensorTable, shank: SensorTable) -> Recording:
     # what is left of a file cut short is refused where it is cut, saying so
     cut_note = "".join(f"; {t.cut.named_note()}" for t in cut)
     cut_at = {"file": cut[0].name, "line": cut[0].cut.line} if cut else {"file": shank.name}
-    for seg, t in tabs.items():
-        if t.n < 2:
-            where = {"file": t.name, "line": t.cut.line} if t.cut else {"file": t.name}
-            raise FormatError(f"{seg} sensor: only {t.n} sample{'s' if t.n != 1 else ''}"
-                              + (f"; {t.cut.note()}" if t.cut else ""), **where)
-    if abs(thigh.rate_hz - shank.rate_hz) > RATE_TOL * thigh.rate_hz:
-        raise FormatError(f"the sensors have different rates: thigh {thigh.rate_hz:.6g} Hz "
-                          f"({thigh.rate_source}, {thigh.name}), shank {shank.rate_hz:.6g} Hz "
-                          f"({shank.rate_source}, {shank.name})", file=shank.name)
-    if thigh.clock_wrap != shank.clock_wrap or thigh.kind != shank.kind:
-        raise FormatError(f"cannot pair a {thigh.kind} with a {shank.kind}", file=shank.name)
+    _check_pairable(tabs)
     ticks = 0.5 * (thigh.ticks_per_sample + shank.ticks_per_sample)
     rate = 0.5 * (thigh.rate_hz + shank.rate_hz)
     # bring the shank clock next to the thigh clock (a multiple of the wrap modulus)
