@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query
 from sqlalchemy import select
 
 from backend.api.deps import MAX_ROW_ID, AdminUser, DbDep
-from backend.api.schemas import AuditOut
+from backend.api.schemas.audit import AuditOut
 from backend.db.models import AuditEvent
 
 router = APIRouter(tags=["audit"])

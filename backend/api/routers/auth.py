@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, Response
-from pydantic import BaseModel
 
 from backend.api.deps import CSRF_COOKIE, SESSION_COOKIE, CurrentUser, DbDep, SettingsDep, client_address
 from backend.api.login_sockets import login_sockets
-from backend.api.schemas import ClinicOut, LoginIn, PasswordChangeIn, UserOut
+from backend.api.schemas.auth import ClinicOut, LoginIn, PasswordChangeIn, SessionState, UserOut
 from backend.services import audit
 from backend.services.accounts import (
     AccountError,
@@ -69,10 +68,6 @@ def logout(request: Request, user: CurrentUser, db: DbDep) -> Response:
     response.delete_cookie(SESSION_COOKIE, path="/")
     response.delete_cookie(CSRF_COOKIE, path="/")
     return response
-
-
-class SessionState(BaseModel):
-    user: UserOut | None
 
 
 @router.get("/auth/session", response_model=SessionState)

@@ -5,20 +5,16 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Query, Request
-from pydantic import BaseModel
 
 from backend.api.deps import CurrentUser, DbDep, RowId, client_address
 from backend.api.routers.patients import get_patient_or_404
 from backend.api.routers.sessions import get_session_or_404, served_analysis_or_409
-from backend.api.schemas import Task
+from backend.api.schemas.common import Task
+from backend.api.schemas.cycles import ExclusionIn
 from backend.services import audit
 from backend.services.cycles import comparison_view, cycles_view, patient_age_for, set_excluded
 
 router = APIRouter(tags=["cycles"])
-
-
-class ExclusionIn(BaseModel):
-    excluded: bool
 
 
 @router.get("/sessions/{session_id}/cycles", responses={409: {"description": "no finished analysis yet"}})

@@ -11,7 +11,9 @@ from fastapi import APIRouter, File, Form, HTTPException, Query, Request, Upload
 from sqlalchemy import func, or_, select
 
 from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_address
-from backend.api.schemas import PatientDetail, PatientIn, PatientOut, SessionBrief, SessionCreated, Side, Task
+from backend.api.schemas.common import Side, Task
+from backend.api.schemas.patients import PatientDetail, PatientIn, PatientOut
+from backend.api.schemas.sessions import SessionBrief, SessionCreated
 from backend.api.strict_input import SingleLine
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit

@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, File, HTTPException, UploadFile
 
 from backend.api.deps import CurrentUser, SettingsDep
-from backend.api.schemas import SensorPairingOut
+from backend.api.schemas.recordings import SensorPairingOut
 from backend.formats.detect import describe_sensor_files
 from backend.formats.errors import FormatError
 from backend.services.sessions import Staging, upload_message, write_staged

@@ -12,7 +12,7 @@ from fastapi import APIRouter, HTTPException, Query, Request, Response
 from sqlalchemy import select
 
 from backend.api.deps import CurrentUser, DbDep, RowId, SettingsDep, client_address
-from backend.api.schemas import AnalysisOut, AnglesOut, FileOut, SessionCreated, SessionOut, SessionPatch
+from backend.api.schemas.sessions import AnalysisOut, AnglesOut, FileOut, SessionCreated, SessionOut, SessionPatch
 from backend.db.models import Analysis, RecordingSession, utcnow
 from backend.formats.angles_csv import ANGLE_COLUMNS, write_angles_csv
 from backend.services import audit

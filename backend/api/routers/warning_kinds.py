@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from backend.api.schemas import WarningKindOut
+from backend.api.schemas.warning_kinds import WarningKindOut
 from estimator.warning_codes import warning_table
 
 router = APIRouter(tags=["warnings"])
