@@ -2,7 +2,7 @@
 
 A job receives an analysis id only, and is enqueued by the API after the transaction that stored the
 upload commits.  Every process (``genulab serve``, with or without embedded workers, and each ``genulab
-worker``) also runs a recovery loop (:func:`backend.services.sessions.recover_lost_analyses`) so that no
+worker``) also runs a recovery loop (:func:`backend.services.analysis_jobs.recover_lost_analyses`) so that no
 analysis stays "running" after its worker crashed.
 
 Stopping (SIGTERM, e.g. ``docker stop``, or SIGINT): :meth:`JobQueue.shutdown` takes no new job, lets the
@@ -27,7 +27,7 @@ from huey import RedisHuey, SqliteHuey
 from huey.api import Huey
 
 from backend.db.engine import overload_reason, session_factory
-from backend.services.sessions import hand_back, recover_lost_analyses, run_analysis, worker_name
+from backend.services.analysis_jobs import hand_back, recover_lost_analyses, run_analysis, worker_name
 from backend.settings import Settings
 
 log = logging.getLogger("genulab.jobs")

@@ -62,9 +62,9 @@ def _prepare(settings):
 
 def _sweep_staging(settings) -> None:
     """Remove the staging directories a killed process left in ``<data dir>/tmp`` (each a full copy of an
-    upload); those another live process is using are locked and kept (backend/services/sessions.py,
+    upload); those another live process is using are locked and kept (backend/services/staging.py,
     :func:`sweep_stale_staging`; issue 15.8)."""
-    from backend.services.sessions import sweep_stale_staging
+    from backend.services.staging import sweep_stale_staging
 
     removed = sweep_stale_staging(settings.data_dir / "tmp")
     if removed:

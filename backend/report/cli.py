@@ -2,7 +2,7 @@
 
 The session is read with backend.formats.detect.read_recording, analysed with estimator.analysis.analyze,
 its repetitions/strides found with estimator.repetitions.find_cycles — the steps of the service's worker
-(backend/services/sessions.py: run_analysis) — and the numbers shaped by backend.services.cycles.cycles_view
+(backend/services/analysis_jobs.py: run_analysis) — and the numbers shaped by backend.services.cycles.cycles_view
 on transient (never stored) session and analysis rows, so the file-only report prints exactly what the
 service would print for the same file.
 """
@@ -62,7 +62,8 @@ def build_file_report(session_path: str | Path | list, *, side: str, task: str =
     from backend.formats.detect import read_recording, sniff
     from backend.report.render import ReportInput
     from backend.services.cycles import age_at, cycles_view
-    from backend.services.sessions import decode_result, encode_result, warning_dicts
+    from backend.services.results import decode_result, encode_result
+    from backend.services.uploads import warning_dicts
     from estimator import __version__
     from estimator.analysis import analyze
     from estimator.repetitions import find_cycles, flag_outlier_cycles

@@ -13,7 +13,7 @@ import numpy as np
 from sqlalchemy import select
 
 from backend.db.models import Analysis, Patient, RecordingSession
-from backend.services.sessions import decode_result
+from backend.services.results import decode_result
 from estimator.repetitions import ANGLES, METRICS, NORMALISED_POINTS, Cycle, cycle_statistics, symmetry_index
 
 # magnitudes (positive by nature), for which the symmetry index is defined

@@ -11,7 +11,9 @@ from sqlalchemy import func, select
 
 from backend.db.models import Clinic, Patient
 from backend.services.accounts import create_user
-from backend.services.sessions import StagedFile, Staging, create_session, parse_staged, run_analysis
+from backend.services.analysis_jobs import run_analysis
+from backend.services.staging import StagedFile, Staging
+from backend.services.uploads import create_session, parse_staged
 
 DEMO_EMAIL = "demo@genulab.example"
 DEMO_CLINIC = "Demo clinic"

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from backend.db.models import utcnow
-from backend.services.sessions import api_message
+from backend.services.uploads import api_message
 from estimator.live_preview import REFERENCE_S, PreviewReference, flexion_preview, preview_reference
 from estimator.recording import MIN_DURATION_S as MIN_STORE_S  # shorter recordings cannot be analysed
 from estimator.warning_codes import AnalysisWarning
@@ -584,7 +584,8 @@ def store_capture(db, cap: LiveCapture, *, user, tmp_root: Path, client: str):
     :class:`LiveError` "conflict" if it was stored already, "invalid" if it is too short or unreadable
     (the capture and its files stay, so the user can still discard it)."""
     from backend.services import audit
-    from backend.services.sessions import UploadRejected, create_session, parse_staged, stage_bytes
+    from backend.services.staging import stage_bytes
+    from backend.services.uploads import UploadRejected, create_session, parse_staged
 
     if cap.session_id is not None:
         raise LiveError("conflict", f"live capture {cap.id} was already stored as session {cap.session_id}")

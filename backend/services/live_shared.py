@@ -401,7 +401,8 @@ class SharedCaptures:
     def _close_orphan(self, row: LiveCaptureRow, reason: str | None = None) -> None:
         from backend.services import audit
         from backend.services.live import MIN_STORE_S, RawFile, _sha256
-        from backend.services.sessions import UploadRejected, create_session, parse_staged, stage_bytes
+        from backend.services.staging import stage_bytes
+        from backend.services.uploads import UploadRejected, create_session, parse_staged
 
         d = Path(row.directory)
         beat = f"{row.heartbeat_at:%Y-%m-%d %H:%M:%S} UTC" if row.heartbeat_at else "unknown"

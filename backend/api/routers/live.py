@@ -45,7 +45,7 @@ from backend.services.live import (
     usb_products,
 )
 from backend.services.live_shared import CLOSED, SharedCaptures, take_owner_lock
-from backend.services.sessions import warning_dicts
+from backend.services.uploads import warning_dicts
 
 
 @contextlib.asynccontextmanager

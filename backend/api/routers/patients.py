@@ -17,7 +17,8 @@ from backend.api.schemas.sessions import SessionBrief, SessionCreated
 from backend.api.strict_input import SingleLine
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit
-from backend.services.sessions import Staging, UploadRejected, create_session, parse_staged, warning_dicts, write_staged
+from backend.services.staging import Staging, write_staged
+from backend.services.uploads import UploadRejected, create_session, parse_staged, warning_dicts
 
 router = APIRouter(tags=["patients"])
 log = logging.getLogger("genulab.api")

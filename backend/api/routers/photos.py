@@ -28,7 +28,8 @@ from backend.services.photos import (
     save_alignment,
     store_photo,
 )
-from backend.services.sessions import request_reanalysis, safe_filename
+from backend.services.staging import safe_filename
+from backend.services.uploads import request_reanalysis
 
 router = APIRouter(tags=["photos"])
 log = logging.getLogger("genulab.api")

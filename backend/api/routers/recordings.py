@@ -11,7 +11,8 @@ from backend.api.deps import CurrentUser, SettingsDep
 from backend.api.schemas.recordings import SensorPairingOut
 from backend.formats.detect import describe_sensor_files
 from backend.formats.errors import FormatError
-from backend.services.sessions import Staging, upload_message, write_staged
+from backend.services.staging import Staging, write_staged
+from backend.services.uploads import upload_message
 
 router = APIRouter(tags=["recordings"])
 

@@ -26,7 +26,8 @@ from backend.api.routers.sessions import get_session_or_404, served_analysis_or_
 from backend.db.models import Analysis, Patient, RecordingSession
 from backend.services import audit
 from backend.services.cycles import comparison_view, cycles_view, patient_age_for
-from backend.services.sessions import decode_result, warning_dicts
+from backend.services.results import decode_result
+from backend.services.uploads import warning_dicts
 from estimator.repetitions import GAIT_TASKS, REPETITION_TASKS
 
 router = APIRouter(tags=["report"])

@@ -16,8 +16,9 @@ from backend.api.schemas.sessions import AnalysisOut, AnglesOut, FileOut, Sessio
 from backend.db.models import Analysis, RecordingSession, utcnow
 from backend.formats.angles_csv import ANGLE_COLUMNS, write_angles_csv
 from backend.services import audit
+from backend.services.results import decode_result
 from backend.services.series import decimated_indices, decimation_step
-from backend.services.sessions import decode_result, request_reanalysis, warning_dicts
+from backend.services.uploads import request_reanalysis, warning_dicts
 from estimator.uncertainty import BAND_MEANING, band_half_width
 
 router = APIRouter(tags=["sessions"])

@@ -300,7 +300,7 @@ def add_user(db_url: str, email: str, password: str, clinic: str) -> None:
 
 
 def worker_pid(worker: str | None) -> int | None:
-    """The process id in an analysis' ``worker`` (host:pid:thread:uuid, backend.services.sessions.worker_name)."""
+    """The process id in an analysis' ``worker`` (host:pid:thread:uuid, backend.services.analysis_jobs.worker_name)."""
     return int(worker.split(":")[1]) if worker else None
 
 

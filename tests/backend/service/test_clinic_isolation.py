@@ -179,7 +179,7 @@ def world(tmp_path_factory):
     from backend.formats.open_csv import write_session_csv
     from backend.jobs import JobQueue
     from backend.services.accounts import create_user
-    from backend.services.sessions import run_analysis
+    from backend.services.analysis_jobs import run_analysis
     from estimator.simulate import simulate
     from tests.backend.photo.synthetic import pose_from_truth, render
 

@@ -124,7 +124,8 @@ def test_an_unreachable_postgresql_is_503(tmp_path):
 
 def _queued_analysis(db_url: str, lunge_csv: bytes, tmp_path) -> int:
     from backend.db.models import Patient, User
-    from backend.services.sessions import create_session, parse_staged, stage_bytes
+    from backend.services.staging import stage_bytes
+    from backend.services.uploads import create_session, parse_staged
 
     with session_factory(db_url)() as db:
         user = db.scalar(select(User))
@@ -171,31 +172,32 @@ class _Flaky:
 
 
 @pytest.mark.parametrize("where, kind", [("claim", "pool timeout"), ("read", "sqlite locked"),
-                                         ("progress", "server refused"), ("estimator", "pool timeout"),
-                                         ("finish", "sqlite locked")])
+                                         ("stage", "pool timeout"), ("progress", "server refused"),
+                                         ("estimator", "pool timeout"), ("finish", "sqlite locked")])
 def test_a_busy_database_puts_the_analysis_back_not_failed(tmp_path, lunge_csv, where, kind, monkeypatch):
     from backend.db.models import Analysis
-    from backend.services import sessions
+    from backend.services import analysis_jobs
 
-    monkeypatch.setattr(sessions, "_BUSY_BACKOFF_S", (0.01,), raising=False)
+    monkeypatch.setattr(analysis_jobs, "_BUSY_BACKOFF_S", (0.01,), raising=False)
     url = f"sqlite:///{tmp_path / 'genulab.db'}"
     _app(_settings(tmp_path, url))
     aid = _queued_analysis(url, lunge_csv, tmp_path)
-    # the n-th session of the run: 1 claims, 2 reads the upload, 3 reports "parsed", 4 the estimator's first stage
-    fail_at = {"claim": 1, "read": 2, "progress": 3, "estimator": 4, "finish": 0}[where]
+    # the n-th session of the run: 1 claims, 2 reads the job's rows, 3 copies the stored upload to the staging
+    # file, 4 reports "parsed", 5 the estimator's first stage
+    fail_at = {"claim": 1, "read": 2, "stage": 3, "progress": 4, "estimator": 5, "finish": 0}[where]
     flaky = _Flaky(session_factory(url), fail_at, _busy(kind))
     if where == "finish":          # the result is computed, storing it finds the database busy
         def busy_finish(*_a, **_k):
             raise _busy(kind)
-        monkeypatch.setattr(sessions, "_finish", busy_finish)
-    status = sessions.run_analysis(flaky, aid, tmp_path / "tmp", heartbeat_s=60)
+        monkeypatch.setattr(analysis_jobs, "_finish", busy_finish)
+    status = analysis_jobs.run_analysis(flaky, aid, tmp_path / "tmp", heartbeat_s=60)
     monkeypatch.undo()
     assert status == "busy"
     with session_factory(url)() as db:
         a = db.get(Analysis, aid)
         assert (a.status, a.attempts, a.error_message, a.worker) == ("queued", 0, None, None)
     # once the database answers again the same analysis runs to done, as its first attempt
-    assert sessions.run_analysis(session_factory(url), aid, tmp_path / "tmp", heartbeat_s=60) == "done"
+    assert analysis_jobs.run_analysis(session_factory(url), aid, tmp_path / "tmp", heartbeat_s=60) == "done"
     with session_factory(url)() as db:
         a = db.get(Analysis, aid)
         assert (a.status, a.attempts) == ("done", 1)

@@ -20,7 +20,7 @@ from tests.backend.service.harness import REPO, Api, Process, Server, genulab, s
 HOLD = """
 import sys, time
 from pathlib import Path
-from backend.services.sessions import stage_bytes
+from backend.services.staging import stage_bytes
 staging, _ = stage_bytes(Path(sys.argv[1]), [("walk.csv", b"x" * 100000)])
 print(getattr(staging, "path", staging), flush=True)   # (dir, files) before issue 15.8
 time.sleep(600)

@@ -1,26 +1,19 @@
-"""Recording sessions: store an upload, run its analysis, recover analyses lost with a crashed worker.
-
-The raw upload bytes are stored verbatim and never altered; the analysis re-reads them (the worker may be
-another machine).  Results are an ``.npz`` of float64 arrays (the same numbers the CLI writes).
-"""
+"""Analysis jobs: claim a queued analysis, keep its heartbeat, run it to done or failed (or hand it back on
+shutdown, or back to the queue when the database is overloaded), and recover analyses lost with a crashed
+worker.  The raw upload bytes are never altered: the job re-reads them (the worker may be another machine)."""
 
 from __future__ import annotations
 
-import io
 import logging
 import os
-import re
-import shutil
 import socket
-import tempfile
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import timedelta
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 from sqlalchemy import select, update
@@ -28,306 +21,14 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.db.engine import overload_reason
 from backend.db.models import Analysis, RecordingSession, SessionAlignment, UploadFile, utcnow
-from backend.formats.angles_csv import ANGLE_COLUMNS
 from backend.formats.errors import FormatError
 from backend.services import upload_store
-from estimator.recording import Recording, RecordingError
-from estimator.warning_codes import AnalysisWarning
+from backend.services.results import encode_result
+from backend.services.staging import stage_stored_files, sweep_stale_staging
+from backend.services.uploads import UploadRejected, parse_staged, warning_dicts
+from estimator.recording import Recording
 
 log = logging.getLogger("genulab.jobs")
-
-# CLI flag names in reader and recorder messages → the API's field names (uploads and live captures)
-_FLAG_TO_FIELD = {"--thigh-id": "thigh_id", "--shank-id": "shank_id", "--rate": "rate_hz",
-                  "--thigh": "thigh_id", "--shank": "shank_id", "--port2": "port2", "--port": "port",
-                  "--kind": "kind"}
-
-
-class UploadRejected(ValueError):
-    """The upload cannot become a session; the message names the file, line or field."""
-
-
-@dataclass(frozen=True)
-class StagedFile:
-    filename: str        # the name the client gave (sanitised to a base name)
-    path: Path           # where the bytes are on disk now
-
-
-def safe_filename(name: str | None, position: int) -> str:
-    base = os.path.basename((name or "").replace("\\", "/")).strip()
-    base = re.sub(r"[^\w.\- ()+]", "_", base)[:200].lstrip(".")
-    return base or f"upload-{position + 1}"
-
-
-# The readers' advice that only the command line can follow → what an API upload can do (issue 15.14).  An
-# upload (POST /api/patients/{id}/sessions, /api/recordings/inspect) has the files, side, task, thigh_id and
-# shank_id: its format is always detected from the content (no --format), its files are not named thigh and
-# shank (no --thigh/--shank FILE), and it cannot give a sampling rate (no --rate).  Applied before the flag
-# renaming below; the command line keeps the readers' own words.
-_UPLOAD_ADVICE = (
-    (r"\s*\(for Xsens exports use --format xsens-txt or xsens-dot\)",
-     " (Xsens exports are recognised from their header lines: upload the MT Manager .txt or Xsens DOT .csv "
-     "files as they were exported)"),
-    (r"; use --format mtb\b", "; upload an .mtb log as it was recorded (its format is recognised from the "
-                               "content)"),
-    (r"--thigh-id ID --shank-id ID, or --thigh FILE --shank FILE",
-     "give thigh_id and shank_id, the device ids of the two sensors"),
-    (r"; on the command line --thigh-id/--shank-id\b", ""),
-    (r"give the rate \(rate_hz / --rate\)",
-     "an upload cannot give the rate; export the recording from MT Manager as text files, which state it"),
-    (r"give it with --rate HZ \(the rate set in MT Manager, e\.g\. 100\)",
-     "an upload cannot give the rate; export the files again from MT Manager with SampleTimeFine or the "
-     "Update Rate header"),
-    (r"use --format [\w-]+", "upload the files as the device software wrote them (the format is recognised "
-                              "from the content)"),
-)
-
-
-def api_message(text: str) -> str:
-    """A reader's or recorder's message with the command line's flags named as the API's fields."""
-    for flag, field in _FLAG_TO_FIELD.items():
-        text = re.sub(re.escape(flag) + r"(?![\w-])", field, text)
-    return text
-
-
-def upload_message(exc: Exception, staging_dirs: set[str]) -> str:
-    """A reader's message for an API upload: the files named as the client named them, the command line's
-    advice replaced by what an upload can do, its flags named as the upload's fields."""
-    text = str(exc)
-    for d in staging_dirs:           # name the file as the client named it, not where it was staged
-        text = text.replace(d + os.sep, "")
-    for cli, api in _UPLOAD_ADVICE:
-        text = re.sub(cli, api, text)
-    return api_message(text)
-
-
-def warning_dicts(warnings: Iterable | None) -> list[dict]:
-    """``[{"code", "text"}]``, each pair once and in order, of :class:`AnalysisWarning`s or of stored
-    warnings: ``{"code", "text"}`` dicts, or a plain string (a row written before warnings had codes, e.g.
-    by an older worker still running during an upgrade) as code ``note``.  Unknown codes are kept as
-    they are (the dashboard and the report show them as a note)."""
-    out: list[dict] = []
-    seen: set[tuple[str, str]] = set()
-    for w in warnings or ():
-        if isinstance(w, AnalysisWarning):
-            pair = (w.code, w.text)
-        elif isinstance(w, Mapping):
-            pair = (str(w.get("code") or "note"), str(w.get("text") or ""))
-        else:
-            pair = ("note", str(w))
-        if pair not in seen:
-            seen.add(pair)
-            out.append({"code": pair[0], "text": pair[1]})
-    return out
-
-
-def parse_staged(files: Sequence[StagedFile], *, thigh_id: str | None = None,
-                 shank_id: str | None = None) -> tuple[str, Recording]:
-    """(format, Recording) of staged upload files; :class:`UploadRejected` with the reader's message."""
-    from backend.formats.detect import read_recording, sniff
-
-    if not files:
-        raise UploadRejected("files: no file uploaded")
-    staging_dirs = {str(f.path.parent) for f in files}
-    try:
-        fmt = sniff(files[0].path)
-        # device ids pick the sensors in per-sensor formats; for an open CSV they are only labels
-        pairing = ({"thigh_id": thigh_id or None, "shank_id": shank_id or None} if fmt != "csv" else {})
-        recording = read_recording([f.path for f in files], fmt="auto", **pairing)
-    except (FormatError, RecordingError) as exc:
-        raise UploadRejected(upload_message(exc, staging_dirs)) from None
-    return fmt, recording
-
-
-def _staged_names(names: Sequence[str | None]) -> list[str]:
-    """Safe, distinct base names for the client filenames ``names``."""
-    out, used = [], set()
-    for i, name in enumerate(names):
-        fname = safe_filename(name, i)
-        if fname in used:
-            fname = f"{i + 1}-{fname}"
-        used.add(fname)
-        out.append(fname)
-    return out
-
-
-def write_staged(directory: Path, named_sources: Sequence[tuple[str | None, bytes | BinaryIO]]) -> list[StagedFile]:
-    """Write ``(client filename, bytes or a binary file object)`` into ``directory`` under safe, distinct
-    base names (the readers take paths; names matter for sniffing and for the messages)."""
-    staged = []
-    for fname, (_, source) in zip(_staged_names([name for name, _ in named_sources]), named_sources, strict=True):
-        p = directory / fname
-        with open(p, "wb") as out:
-            if isinstance(source, (bytes, bytearray, memoryview)):
-                out.write(source)
-            else:                                    # streamed: an upload may be hundreds of MB
-                shutil.copyfileobj(source, out, 1 << 20)
-        staged.append(StagedFile(fname, p))
-    return staged
-
-
-# ---- staging directories (issue 15.8) ---------------------------------------------------------------------
-#
-# Uploads, upload inspections and analyses copy the files into a directory of their own under
-# ``<data dir>/tmp`` (the readers take paths) and remove it when done.  A process killed outright (kill -9,
-# power loss) cannot, so every staging directory holds a ``.lock`` file on which its process keeps an
-# exclusive flock(2) for as long as it uses the directory.  The kernel drops the lock the moment the process
-# dies, however it dies, so :func:`sweep_stale_staging` can tell a leftover (lock free) from a directory
-# another live process — this one, another worker thread, another `genulab` process on the same data dir,
-# another container on the same volume — is parsing right now (lock held), at once and without guessing
-# from ages: an age threshold alone must exceed the longest parse plus analysis (minutes for a long
-# recording on a busy machine), so each restart after a crash would keep the newest leftovers, a full copy
-# of an upload each.  The same flock already guards ``migrate.lock`` in the data dir (backend/db/engine.py),
-# so a data dir on a filesystem without working locks is unsupported anyway.  A directory without a
-# ``.lock`` is one that its process has only just created (the lock follows mkdtemp within microseconds) or
-# one left by a genulab from before this change: it is removed only when older than
-# :data:`UNLOCKED_STAGING_MAX_AGE_S`, far beyond both.
-
-STAGING_PREFIXES = ("staged-", "upload-", "inspect-", "demo-")
-STAGING_LOCK = ".lock"                  # client file names never start with a dot (see safe_filename)
-UNLOCKED_STAGING_MAX_AGE_S = 6 * 3600.0
-
-
-class Staging:
-    """A fresh staging directory ``tmp_root/<prefix>XXXXXXXX/``, locked while this object holds it.  Use
-    as a context manager, or call :meth:`cleanup` (idempotent) in a ``finally``."""
-
-    def __init__(self, tmp_root: Path, prefix: str = "staged-") -> None:
-        import fcntl
-
-        if prefix not in STAGING_PREFIXES:
-            raise ValueError(f"staging prefix {prefix!r} is not one that sweep_stale_staging knows")
-        tmp_root.mkdir(parents=True, exist_ok=True)
-        self.path = Path(tempfile.mkdtemp(prefix=prefix, dir=tmp_root))
-        try:
-            self._lock = open(self.path / STAGING_LOCK, "wb")
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BaseException:
-            shutil.rmtree(self.path, ignore_errors=True)
-            raise
-
-    def cleanup(self) -> None:
-        if self._lock is not None:
-            shutil.rmtree(self.path, ignore_errors=True)     # still locked: no sweep takes it meanwhile
-            self._lock.close()                               # closing the file releases the lock
-            self._lock = None
-
-    def __enter__(self) -> Staging:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.cleanup()
-
-
-def sweep_stale_staging(tmp_root: Path, *, unlocked_max_age_s: float = UNLOCKED_STAGING_MAX_AGE_S) -> list[Path]:
-    """Remove the staging directories under ``tmp_root`` that no live process holds (see above); returns
-    them.  Run at the start of `genulab serve` and `genulab worker` and after each analysis.  Never
-    raises: a directory that cannot be removed now is tried again next time."""
-    import fcntl
-
-    removed: list[Path] = []
-    try:
-        entries = list(os.scandir(tmp_root))
-    except OSError:
-        return removed
-    now = time.time()
-    for entry in entries:
-        if not entry.name.startswith(STAGING_PREFIXES):
-            continue
-        d = Path(entry.path)
-        try:
-            if not entry.is_dir(follow_symlinks=False):
-                continue
-            try:
-                fh = open(d / STAGING_LOCK, "rb")
-            except FileNotFoundError:            # just being created, or left by an older genulab
-                if now - entry.stat(follow_symlinks=False).st_mtime > unlocked_max_age_s:
-                    shutil.rmtree(d)
-                    removed.append(d)
-                continue
-            with fh:
-                try:
-                    fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except BlockingIOError:          # a live process is using it
-                    continue
-                shutil.rmtree(d)                 # held by us while it goes: nobody else's any more
-                removed.append(d)
-        except OSError as exc:
-            log.warning("could not remove the stale staging directory %s: %s", d, exc)
-    if removed:
-        log.info("removed %d stale staging director%s under %s (left by a stopped or killed process)",
-                 len(removed), "y" if len(removed) == 1 else "ies", tmp_root)
-    return removed
-
-
-def stage_stored_files(db: Session, tmp_root: Path,
-                       files: Sequence[tuple[int, str]]) -> tuple[Staging, list[StagedFile]]:
-    """The stored uploads ``(file id, client filename)`` copied chunk by chunk into a fresh :class:`Staging`
-    (see :mod:`backend.services.upload_store`); the caller calls ``staging.cleanup()`` in a ``finally``."""
-    staging = Staging(tmp_root, "staged-")
-    try:
-        staged = []
-        for (file_id, _), fname in zip(files, _staged_names([name for _, name in files]), strict=True):
-            with open(staging.path / fname, "wb") as out:
-                upload_store.copy_file(db, file_id, out)
-            staged.append(StagedFile(fname, staging.path / fname))
-        return staging, staged
-    except BaseException:                        # e.g. disk full: nothing is left behind
-        staging.cleanup()
-        raise
-
-
-def stage_bytes(tmp_root: Path, named_contents: Sequence[tuple[str, bytes]]) -> tuple[Staging, list[StagedFile]]:
-    """:func:`write_staged` into a fresh :class:`Staging` under ``tmp_root``; returns (staging, files).  The
-    caller calls ``staging.cleanup()`` in a ``finally``."""
-    staging = Staging(tmp_root, "staged-")
-    try:
-        return staging, write_staged(staging.path, named_contents)
-    except BaseException:                        # e.g. disk full: nothing is left behind
-        staging.cleanup()
-        raise
-
-
-def create_session(db: Session, *, clinic_id: int, patient_id: int, user_id: int | None, fmt: str,
-                   recording: Recording, side: str, task: str, files: Sequence[StagedFile],
-                   thigh_id: str | None, shank_id: str | None, recorded_at: datetime | None) -> Analysis:
-    """Add the session, its verbatim files and a queued analysis to ``db`` (the caller commits, then
-    enqueues the returned analysis' id).  ``recorded_at``: the time the client gave, else the start time
-    the files state (``recording.recorded_at``), else None (the session then shows its upload time)."""
-    sess = RecordingSession(
-        clinic_id=clinic_id, patient_id=patient_id, format=fmt, side=side, task=task, thigh_id=thigh_id,
-        shank_id=shank_id, sampling_rate_hz=float(recording.rate_hz), duration_s=float(recording.duration_s),
-        n_samples=int(recording.n_samples), recorded_at=recorded_at or recording.recorded_at,
-        uploaded_by=user_id,
-        source=str(recording.source)[:500], parse_warnings=warning_dicts(recording.warnings))
-    db.add(sess)
-    db.flush()
-    for i, f in enumerate(files):
-        upload_store.store_file(db, session_id=sess.id, position=i, filename=f.filename, path=f.path)
-    analysis = Analysis(session_id=sess.id, status="queued", stage="queued", enqueued_at=utcnow())
-    db.add(analysis)
-    db.flush()
-    return analysis
-
-
-def request_reanalysis(db: Session, session_id: int) -> Analysis:
-    """A new queued analysis of the session; the current result stays until the new one is done."""
-    analysis = Analysis(session_id=session_id, status="queued", stage="queued", enqueued_at=utcnow())
-    db.add(analysis)
-    db.flush()
-    return analysis
-
-
-# ---- results ------------------------------------------------------------------------------------------
-
-def encode_result(kinematics) -> bytes:
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **{c: np.asarray(getattr(kinematics, c), dtype=np.float64) for c in ANGLE_COLUMNS})
-    return buf.getvalue()
-
-
-def decode_result(blob: bytes) -> dict[str, np.ndarray]:
-    with np.load(io.BytesIO(blob)) as z:
-        return {c: z[c] for c in ANGLE_COLUMNS}
 
 
 # ---- running an analysis --------------------------------------------------------------------------------
