@@ -5,8 +5,7 @@ from __future__ import annotations
 import os
 import stat
 from collections.abc import Iterator
-from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from backend.formats.errors import FormatError
 
@@ -30,13 +29,24 @@ def load_bytes(source: Any, name: str | None, *, expected: str = "a file",
                 raise FormatError(f"{binary} is binary; the file was opened as text", file=name)
             data = data.encode("utf-8")
         return bytes(data), name or str(getattr(source, "name", "uploaded file"))
+    fh, name = _open_path(source, name, expected)
+    with fh:
+        try:
+            return fh.read(), name
+        except OSError as exc:
+            raise FormatError(f"cannot read the file ({exc.strerror or exc})", file=name) from None
+
+
+def _open_path(source: Any, name: str | None, expected: str) -> tuple[BinaryIO, str]:
+    """``source`` (a path) opened for binary reading, and the name to use in messages; its errors as
+    :func:`load_bytes` describes them."""
     try:
         path = os.fspath(source)
     except TypeError:
         raise TypeError(f"source must be a path, bytes or a file object, not {type(source).__name__}") from None
     name = name or str(path)
     try:
-        return Path(path).read_bytes(), name
+        return open(path, "rb"), name
     except FileNotFoundError:
         raise FormatError("no such file", file=name) from None
     except IsADirectoryError:
@@ -131,17 +141,5 @@ def open_blocks(source: Any, name: str | None, block_bytes: int, *, expected: st
         return Blocks(None, name or "uploaded file", block_bytes, view=view)
     if hasattr(source, "read"):
         return Blocks(source, name or str(getattr(source, "name", "uploaded file")), block_bytes)
-    try:
-        path = os.fspath(source)
-    except TypeError:
-        raise TypeError(f"source must be a path, bytes or a file object, not {type(source).__name__}") from None
-    name = name or str(path)
-    try:
-        fh = open(path, "rb")
-    except FileNotFoundError:
-        raise FormatError("no such file", file=name) from None
-    except IsADirectoryError:
-        raise FormatError(f"is a directory, expected {expected}", file=name) from None
-    except OSError as exc:
-        raise FormatError(f"cannot read the file ({exc.strerror or exc})", file=name) from None
+    fh, name = _open_path(source, name, expected)
     return Blocks(None, name, block_bytes, fh=fh)
