@@ -30,7 +30,6 @@ import argparse
 import os
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -46,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 import httpx  # noqa: E402
 
 # the service tests' real-process harness (free loopback port, `genulab` subprocess in its own group)
-from tests.backend.service.harness import Process, free_port  # noqa: E402
+from tests.backend.service.harness import Process, Server, genulab, service_env  # noqa: E402
 
 EMAIL, PASSWORD, CLINIC = "load@bench.example", "load-bench-password-1", "Load Bench Clinic"
 # simulate() task → the API's task field
@@ -123,23 +122,6 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.n < 1 or args.concurrency < 1 or args.workers < 0:
         p.error("--n and --concurrency must be ≥ 1, --workers ≥ 0")
     return args
-
-
-def _wait_healthy(server: Process, base: str) -> bool:
-    deadline = time.monotonic() + 120
-    while True:
-        if server.proc.poll() is not None:
-            print(f"genulab serve exited ({server.proc.returncode}):\n{server.log()[-4000:]}")
-            return False
-        try:
-            if httpx.get(base + "/api/health", timeout=2).status_code == 200:
-                return True
-        except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline:
-            print(f"genulab serve did not answer within 120 s:\n{server.log()[-4000:]}")
-            return False
-        time.sleep(0.2)
 
 
 def _login_and_patients(client: httpx.Client) -> tuple[dict, list[int]]:
@@ -265,8 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="genulab-load-"))
     data = tmp / "data"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GENULAB_")}
-    env.update({"GENULAB_DATA_DIR": str(data), "GENULAB_DEMO": "false", "PYTHONUNBUFFERED": "1"})
+    env = service_env(data)
     load = os.getloadavg()
     print(f"genulab load bench: {args.n} uploads of {DURATION_S:.0f} s simulated sessions (120 Hz), "
           f"{args.concurrency} at a time; SQLite + SQLite queue in a fresh data dir; analysis: the server's "
@@ -282,25 +263,26 @@ def main(argv: list[str] | None = None) -> int:
           f"({sum(sizes) / 1e6:.1f} MB, {statistics.mean(sizes) / 1e6:.2f} MB each); "
           f"tasks {dict(Counter(s['sim_task'] for s in sessions))}")
 
-    r = subprocess.run([sys.executable, "-m", "backend.cli", "create-user", "--email", EMAIL, "--password",
-                        PASSWORD, "--clinic", CLINIC], cwd=ROOT, env=env, capture_output=True, text=True)
+    r = genulab("create-user", "--email", EMAIL, "--password", PASSWORD, "--clinic", CLINIC, env=env)
     if r.returncode != 0:
         print(f"create-user failed: {r.stderr}")
         return 1
 
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
     procs: list[Process] = []
     run = Run()
     try:
-        server = Process(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
+        server = Server(data, env)
         procs.append(server)
         for w in range(args.workers):
             procs.append(Process(["worker", "--workers", "1"], env, tmp / f"worker-{w + 1}.log"))
-        if not _wait_healthy(server, base):
+        try:
+            server.wait_ready()
+        except RuntimeError as exc:
+            print(str(exc)[-4000:])
             return 1
         limits = httpx.Limits(max_connections=args.concurrency + 4, max_keepalive_connections=args.concurrency + 4)
-        with httpx.Client(base_url=base, timeout=httpx.Timeout(600.0, connect=30.0), limits=limits) as client:
+        timeout = httpx.Timeout(600.0, connect=30.0)
+        with httpx.Client(base_url=server.base_url, timeout=timeout, limits=limits) as client:
             csrf, patients = _login_and_patients(client)
             _upload_all(client, csrf, patients, sessions, args.concurrency, run)
             _wait_analysed(client, patients, args.timeout, run)

@@ -31,7 +31,6 @@ import argparse
 import os
 import re
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -42,7 +41,8 @@ sys.path.insert(0, str(ROOT))
 
 import httpx  # noqa: E402
 
-from tests.backend.service.harness import Process, free_port  # noqa: E402
+from bench.report import write_long_walk  # noqa: E402
+from tests.backend.service.harness import Process, Server, genulab, service_env  # noqa: E402
 
 EMAIL, PASSWORD, CLINIC = "long@bench.example", "long-bench-password-1", "Long Bench Clinic"
 ANALYSIS_TARGET_B_PER_PAIR = 300.0
@@ -59,25 +59,6 @@ def _reset_peak(pid: int) -> float:
     """Reset the peak RSS of ``pid`` to its current RSS (Linux ≥ 4.0); returns that RSS, MB."""
     Path(f"/proc/{pid}/clear_refs").write_text("5")
     return _status(pid)["VmRSS"]
-
-
-def make_walk(hours: float, path: Path) -> int:
-    import numpy as np
-
-    from backend.formats.open_csv import write_session_csv
-    from estimator.recording import Recording
-    from estimator.simulate import simulate
-
-    parts = max(1, int(np.ceil(hours)))
-    rec = simulate("gait", side="right", noise="mtw", seed=3, rate_hz=100.0,
-                   duration_s=hours * 3600.0 / parts).recording
-    if parts > 1:
-        n, dt = rec.n_samples, 1.0 / rec.rate_hz
-        rec = Recording(time_s=np.concatenate([rec.time_s + k * n * dt for k in range(parts)]),
-                        **{f: np.concatenate([getattr(rec, f)] * parts)
-                           for f in ("thigh_acc", "thigh_gyr", "shank_acc", "shank_gyr")})
-    write_session_csv(path, rec)
-    return rec.n_samples
 
 
 def _wait_until_analysed(client: httpx.Client, sid: int, timeout_s: float) -> dict | None:
@@ -129,9 +110,7 @@ def main(argv: list[str] | None = None) -> int:
 
     tmp = Path(tempfile.mkdtemp(prefix="genulab-long-"))
     data = tmp / "data"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GENULAB_")}
-    env.update({"GENULAB_DATA_DIR": str(data), "GENULAB_DEMO": "false", "GENULAB_EMBEDDED_WORKERS": "0",
-                "PYTHONUNBUFFERED": "1"})
+    env = service_env(data, GENULAB_EMBEDDED_WORKERS="0")
     procs: list[Process] = []
     try:
         if args.csv:
@@ -140,32 +119,23 @@ def main(argv: list[str] | None = None) -> int:
         else:
             path = tmp / "long-walk.csv"
             t0 = time.perf_counter()
-            n_pairs = make_walk(args.hours, path)
+            n_pairs = write_long_walk(args.hours, path)
             print(f"simulated a {args.hours:g} h walk at 100 Hz in {time.perf_counter() - t0:.0f} s")
         size_mb = path.stat().st_size / 2**20
         print(f"recording: {path.name}, {size_mb:.0f} MB" + (f", {n_pairs} sample pairs" if n_pairs else ""))
-        r = subprocess.run([sys.executable, "-m", "backend.cli", "create-user", "--email", EMAIL, "--password",
-                            PASSWORD, "--clinic", CLINIC], cwd=ROOT, env=env, capture_output=True, text=True)
+        r = genulab("create-user", "--email", EMAIL, "--password", PASSWORD, "--clinic", CLINIC, env=env)
         if r.returncode != 0:
             print(f"create-user failed: {r.stderr}")
             return 1
-        port = free_port()
-        base = f"http://127.0.0.1:{port}"
-        server = Process(["serve", "--host", "127.0.0.1", "--port", str(port)], env, tmp / "serve.log")
+        server = Server(data, env)
         worker = Process(["worker", "--workers", "1"], env, tmp / "worker.log")
         procs += [server, worker]
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(base + "/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline or server.proc.poll() is not None:
-                print(f"genulab serve did not start:\n{server.log()[-3000:]}")
-                return 1
-            time.sleep(0.2)
-        client = httpx.Client(base_url=base, timeout=httpx.Timeout(900.0, connect=30.0))
+        try:
+            server.wait_ready()
+        except RuntimeError as exc:
+            print(str(exc)[-3000:])
+            return 1
+        client = httpx.Client(base_url=server.base_url, timeout=httpx.Timeout(900.0, connect=30.0))
         client.post("/api/auth/login", json={"email": EMAIL, "password": PASSWORD}).raise_for_status()
         csrf = {"X-CSRF-Token": client.cookies["csrftoken"]}
         pid = client.post("/api/patients", json={"display_name": "Long Walk"}, headers=csrf).json()["id"]

@@ -87,20 +87,16 @@ def _peak_mb() -> float:
     return peak if peak == peak else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run_long(args, out_dir: Path, tmp: Path) -> None:
+def write_long_walk(hours: float, path: Path) -> int:
+    """A walk of ``hours`` at 100 Hz (``estimator.simulate``, MTw noise, seed 3) written as an open CSV to
+    ``path``; returns its samples.  simulate() makes at most 1 h: a longer walk is that hour repeated (time
+    running on).  Also used by bench/long_recording.py."""
     import numpy as np
 
     from backend.formats.open_csv import write_session_csv
-    from backend.report.cli import build_file_report
-    from backend.services import cycles as cycles_module
     from estimator.recording import Recording
     from estimator.simulate import simulate
 
-    hours = args.long_hours
-    print(f"\nlong recording: a {hours:g} h walk at 100 Hz; targets ≤ {LONG_TARGET_S:.0f} s and "
-          f"≤ {LONG_TARGET_MB:.0f} MB per report")
-    t0 = time.perf_counter()
-    # simulate() makes at most 1 h: a longer walk is that hour repeated (time running on)
     parts = max(1, int(np.ceil(hours)))
     rec = simulate("gait", side="right", noise="mtw", seed=3, rate_hz=100.0,
                    duration_s=hours * 3600.0 / parts).recording
@@ -109,9 +105,20 @@ def run_long(args, out_dir: Path, tmp: Path) -> None:
         rec = Recording(time_s=np.concatenate([rec.time_s + k * n * dt for k in range(parts)]),
                         **{f: np.concatenate([getattr(rec, f)] * parts)
                            for f in ("thigh_acc", "thigh_gyr", "shank_acc", "shank_gyr")})
-    path = tmp / "long-walk.csv"
     write_session_csv(path, rec)
-    del rec
+    return rec.n_samples
+
+
+def run_long(args, out_dir: Path, tmp: Path) -> None:
+    from backend.report.cli import build_file_report
+    from backend.services import cycles as cycles_module
+
+    hours = args.long_hours
+    print(f"\nlong recording: a {hours:g} h walk at 100 Hz; targets ≤ {LONG_TARGET_S:.0f} s and "
+          f"≤ {LONG_TARGET_MB:.0f} MB per report")
+    t0 = time.perf_counter()
+    path = tmp / "long-walk.csv"
+    write_long_walk(hours, path)
     t_sim = time.perf_counter() - t0
     timed = []
     real_view = cycles_module.cycles_view
