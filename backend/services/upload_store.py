@@ -48,14 +48,13 @@ def copy_file(db: Session, file_id: int, out: BinaryIO) -> int:
     """Write the stored bytes of upload ``file_id`` to ``out``, one chunk at a time; returns their size.
     Raises :class:`StoredFileDamaged` when a chunk is missing or the bytes do not have the stored size and
     SHA-256, so that an analysis never runs on bytes other than the clinic's upload."""
-    filename, size_bytes, sha256 = db.execute(
-        select(UploadFile.filename, UploadFile.size_bytes, UploadFile.sha256).where(UploadFile.id == file_id)).one()
+    filename, size_bytes, sha256, legacy = db.execute(
+        select(UploadFile.filename, UploadFile.size_bytes, UploadFile.sha256, UploadFile.content)
+        .where(UploadFile.id == file_id)).one()
     digest, size = hashlib.sha256(), 0
-    legacy = db.scalar(select(UploadFile.content).where(UploadFile.id == file_id))
     if legacy is not None:
         pieces = [legacy]
     else:
-        del legacy
         seqs = db.scalars(select(UploadFileChunk.seq).where(UploadFileChunk.file_id == file_id)
                           .order_by(UploadFileChunk.seq)).all()
         if seqs != list(range(len(seqs))):
